@@ -15,12 +15,14 @@ Conventions (docs/conventions.md has the pictures):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._checks import check_shape, check_value
+from ._checks import Real, check_shape, check_value
 from ._safe import safe_div, safe_normalize
 
 
@@ -98,16 +100,16 @@ class Camera(eqx.Module):
     @classmethod
     def look_at(
         cls,
-        origin: Float[ArrayLike, "3"],
-        target: Float[ArrayLike, "3"],
-        up: Float[ArrayLike, "3"],
+        origin: Float[ArrayLike, "3"] | Sequence[Real],
+        target: Float[ArrayLike, "3"] | Sequence[Real],
+        up: Float[ArrayLike, "3"] | Sequence[Real],
         *,
-        fov_x_deg: float,
+        fov_x_deg: Real,
         width: int,
         height: int,
-        near: float = 0.01,
-        far: float = 1000.0,
-        jitter_px: Float[ArrayLike, "2"] = (0.0, 0.0),
+        near: Real = 0.01,
+        far: Real = 1000.0,
+        jitter_px: Float[ArrayLike, "2"] | Sequence[Real] = (0.0, 0.0),
     ) -> Camera:
         """A camera at `origin` looking at `target`, with `up` pointing up.
 

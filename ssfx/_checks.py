@@ -11,6 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+#: A Python scalar where a float is meant (runtime checkers reject `int` for `float`).
+Real = float | int
+
 
 def is_concrete(x) -> bool:
     """True when `x` holds a value now (not a tracer inside `jit`/`grad`/`vmap`)."""

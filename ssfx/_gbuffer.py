@@ -11,11 +11,6 @@ from ._checks import check_floating, check_shape
 from ._safe import safe_normalize
 
 
-def _float32_or_float(x) -> Array:
-    x = jnp.asarray(x)
-    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.float32)
-
-
 def _int32(x) -> Array:
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.integer):
@@ -46,14 +41,14 @@ class GBuffer(eqx.Module):
     - `coverage`: 1 where a surface covers the pixel centre, 0 at sky.
     """
 
-    view_z: Float[Array, "h w"] = eqx.field(converter=_float32_or_float)
-    position: Float[Array, "h w 3"] = eqx.field(converter=_float32_or_float)
-    normal: Float[Array, "h w 3"] = eqx.field(converter=_float32_or_float)
-    geo_normal: Float[Array, "h w 3"] = eqx.field(converter=_float32_or_float)
-    albedo: Float[Array, "h w 3"] = eqx.field(converter=_float32_or_float)
-    roughness: Float[Array, "h w"] = eqx.field(converter=_float32_or_float)
+    view_z: Float[Array, "h w"] = eqx.field(converter=jnp.asarray)
+    position: Float[Array, "h w 3"] = eqx.field(converter=jnp.asarray)
+    normal: Float[Array, "h w 3"] = eqx.field(converter=jnp.asarray)
+    geo_normal: Float[Array, "h w 3"] = eqx.field(converter=jnp.asarray)
+    albedo: Float[Array, "h w 3"] = eqx.field(converter=jnp.asarray)
+    roughness: Float[Array, "h w"] = eqx.field(converter=jnp.asarray)
     material_id: Int[Array, "h w"] = eqx.field(converter=_int32)
-    coverage: Float[Array, "h w"] = eqx.field(converter=_float32_or_float)
+    coverage: Float[Array, "h w"] = eqx.field(converter=jnp.asarray)
 
     def __check_init__(self):
         check_shape("view_z", self.view_z, (None, None), "(height, width)")
@@ -62,7 +57,8 @@ class GBuffer(eqx.Module):
             check_shape(name, getattr(self, name), (h, w, 3), "(height, width, 3)")
         for name in ("roughness", "material_id", "coverage"):
             check_shape(name, getattr(self, name), (h, w), "(height, width)")
-        for name in ("view_z", "position", "normal", "geo_normal", "albedo"):
+        for name in ("view_z", "position", "normal", "geo_normal", "albedo",
+                     "roughness", "coverage"):
             check_floating(name, getattr(self, name))
 
     # -- shape ------------------------------------------------------------------

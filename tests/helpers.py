@@ -64,3 +64,15 @@ def plane_gbuffer(camera, *, sky_rows=0):
         view_z = view_z.at[:sky_rows].set(jnp.inf)
     normal = jnp.broadcast_to(jnp.array([0.0, 1.0, 0.0]), camera.shape + (3,))
     return ssfx.GBuffer.from_view_z(camera, view_z, normal)
+
+
+def raises_named(argument: str):
+    """Expect a ValueError/TypeError whose message names `argument`.
+
+    The test run checks jaxtyping annotations at runtime, so some mistakes are
+    caught by the annotation (a `TypeError` naming the parameter) before the
+    function's own check (a `ValueError` naming it); both are what a user needs.
+    """
+    import pytest
+
+    return pytest.raises((ValueError, TypeError), match=argument)

@@ -8,7 +8,7 @@ import pytest
 
 import ssfx
 
-from .helpers import directional_fd_check, tilted_camera
+from .helpers import raises_named, directional_fd_check, tilted_camera
 
 
 def test_look_at_axes_follow_openexr_convention():
@@ -102,18 +102,18 @@ def test_motion_vectors_zero_for_same_camera_and_exact_for_translation():
 
 
 def test_bad_arguments_name_themselves():
-    with pytest.raises(ValueError, match="world_to_camera"):
+    with raises_named("world_to_camera"):
         ssfx.Camera(world_to_camera=np.eye(3), fov_x=1.0, width=4, height=4)
-    with pytest.raises(ValueError, match="fov_x"):
+    with raises_named("fov_x"):
         ssfx.Camera(world_to_camera=np.eye(4), fov_x=4.0, width=4, height=4)
-    with pytest.raises(ValueError, match="width"):
+    with raises_named("width"):
         ssfx.Camera(world_to_camera=np.eye(4), fov_x=1.0, width=0, height=4)
-    with pytest.raises(ValueError, match="far"):
+    with raises_named("far"):
         ssfx.Camera(world_to_camera=np.eye(4), fov_x=1.0, width=4, height=4, near=2.0, far=1.0)
-    with pytest.raises(ValueError, match="rigid"):
+    with raises_named("rigid"):
         ssfx.Camera(world_to_camera=2 * np.eye(4), fov_x=1.0, width=4, height=4)
     cam = tilted_camera(4, 3)
-    with pytest.raises(ValueError, match="view_z"):
+    with raises_named("view_z"):
         cam.position_from_view_z(jnp.ones((3, 5)))
 
 

@@ -1,0 +1,51 @@
+# ssfx developer entry points. Every target creates .venv itself when missing.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+OUT ?= out/demo
+
+.PHONY: demo test test-slow test-all lint format docs bench setup clean
+
+# The main job: render the built-in scenes, run the library on them, write the report.
+demo: $(STAMP)
+	$(PY) -m experiments.main --out $(OUT)
+
+# Default test suite (< 15 min on 2 cores); slow tests are in test-slow.
+test: $(STAMP)
+	$(PY) -m pytest -n 2 --dist loadfile
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow
+
+test-all: $(STAMP)
+	$(PY) -m pytest -m "slow or not slow" -n 2 --dist loadfile
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+docs: $(STAMP)
+	$(PY) docs/figures/make_figures.py
+	$(VENV)/bin/mkdocs build --strict
+
+bench: $(STAMP)
+	$(PY) -m benchmarks.run
+
+setup: $(STAMP)
+
+# Debian's libllvm19 lets Mitsuba run its fast llvm_ad_rgb variant; without it
+# (no root, no apt) data_gen falls back to scalar_rgb by itself.
+$(STAMP): pyproject.toml
+	@bash scripts/install_llvm.sh || true
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test,docs]'
+	touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) site out .pytest_cache
