@@ -1,0 +1,234 @@
+"""The main job: render the built-in scenes and run ssfx on every frame.
+
+    python -m experiments.main --out out/demo      (what `make demo` runs)
+
+1. Renders every built-in scene with Mitsuba (`data_gen`): G-buffer, path-traced
+   beauty reference and PNG previews per frame. Finished frames are skipped, so
+   an interrupted run resumes.
+2. Loads each frame back through `ssfx.io` and checks the camera model on real
+   data: the position AOV reprojected through `Camera` must land on the pixel
+   centres, and positions rebuilt from `view_z` alone must match the AOV.
+3. For multi-frame scenes, warps the previous frame's beauty into the current
+   one with motion vectors derived from depth and the two cameras (the
+   reprojection TAA is built on) and measures how much closer it gets than
+   taking the previous frame as it is.
+4. Writes `report.md`, `summary.json` and `contact_sheet.png` under `--out` and
+   prints where they are.
+
+Effects and fitting plug into this job as they land (see the issues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ssfx
+import ssfx.io
+
+DEFAULT_RESOLUTION = (128, 96)
+DEFAULT_SPP = 64
+
+
+def _parse_args(argv):
+    parser = argparse.ArgumentParser(prog="python -m experiments.main", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    parser.add_argument("--res", default="x".join(map(str, DEFAULT_RESOLUTION)), help="WxH")
+    parser.add_argument("--spp", type=int, default=DEFAULT_SPP, help="beauty samples per pixel")
+    parser.add_argument("--scenes", default="all", help="comma-separated built-ins, or all")
+    parser.add_argument("--seed", type=int, default=0)
+    return parser.parse_args(argv)
+
+
+@jax.jit
+def _camera_check(gbuffer: ssfx.GBuffer, camera: ssfx.Camera):
+    """Max reprojection error (px) and max relative position error (covered pixels)."""
+    covered = ~gbuffer.sky
+    xy, _ = camera.project(gbuffer.position)
+    reproj = jnp.max(jnp.where(covered[..., None], jnp.abs(xy - camera.pixel_centers()), 0.0))
+    rebuilt = camera.position_from_view_z(gbuffer.finite_view_z())
+    scale = jnp.maximum(jnp.linalg.norm(gbuffer.position - camera.origin, axis=-1), 1e-6)
+    rel = jnp.linalg.norm(rebuilt - gbuffer.position, axis=-1) / scale
+    return reproj, jnp.max(jnp.where(covered, rel, 0.0))
+
+
+@jax.jit
+def _warp_error(beauty, prev_beauty, gbuffer, camera, prev_camera):
+    """Mean |current - warped previous| vs |current - previous| on valid pixels."""
+    motion = camera.motion_vectors(gbuffer.finite_view_z(), prev_camera)
+    warped, valid = ssfx.fetch_bilinear(
+        prev_beauty, camera.pixel_centers() + motion, border="zero"
+    )
+    keep = (valid > 0.999) & ~gbuffer.sky
+    n = jnp.maximum(jnp.sum(keep), 1)
+    warp = jnp.sum(jnp.where(keep[..., None], jnp.abs(warped - beauty), 0.0)) / (3 * n)
+    still = jnp.sum(jnp.where(keep[..., None], jnp.abs(prev_beauty - beauty), 0.0)) / (3 * n)
+    return warp, still, jnp.mean(keep)
+
+
+def _contact_sheet(frame_dirs: list[Path], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from skimage.io import imread
+
+    kinds = ("beauty", "normal", "depth")
+    fig, axes = plt.subplots(len(frame_dirs), 3, figsize=(7.5, 2.1 * len(frame_dirs)), squeeze=False)
+    for row, frame in zip(axes, frame_dirs, strict=True):
+        for ax, kind in zip(row, kinds, strict=True):
+            preview = frame / f"preview_{kind}.png"
+            if preview.exists():
+                ax.imshow(imread(preview))
+            ax.set_xticks([])
+            ax.set_yticks([])
+        row[0].set_ylabel(frame.parent.name, fontsize=8)
+    for ax, kind in zip(axes[0], kinds, strict=True):
+        ax.set_title(kind, fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
+    import data_gen  # the only Mitsuba client; imported here, not by ssfx
+
+    try:
+        width, height = (int(v) for v in args.res.lower().split("x"))
+    except ValueError:
+        print(f"error: --res must look like 128x96, got {args.res!r}", file=sys.stderr)
+        return 2
+    names = list(data_gen.list_scenes()) if args.scenes == "all" else args.scenes.split(",")
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    scene_root = out / "scenes"
+
+    started = time.perf_counter()
+    frames_by_scene: dict[str, list[Path]] = {}
+    for name in names:
+        print(f"[ssfx demo] rendering {name} at {width}x{height}, {args.spp} spp")
+        frames_by_scene[name] = [
+            Path(p)
+            for p in data_gen.render_scene(
+                name, scene_root, resolution=(width, height), spp=args.spp, seed=args.seed
+            )
+        ]
+    render_s = time.perf_counter() - started
+
+    rows = []
+    for name, frames in frames_by_scene.items():
+        previous = None
+        for frame in frames:
+            gbuffer, camera = ssfx.io.read_gbuffer(frame / "gbuffer.exr")
+            beauty = jnp.asarray(ssfx.io.read_image(frame / "ref_beauty.exr"))[..., :3]
+            reproj_px, pos_rel = (float(v) for v in _camera_check(gbuffer, camera))
+            meta = json.loads((frame / "meta.json").read_text())
+            row = {
+                "scene": name,
+                "frame": frame.name,
+                "variant": meta.get("variant"),
+                "coverage": float(jnp.mean(gbuffer.coverage)),
+                "view_z_range": [
+                    float(jnp.min(gbuffer.finite_view_z())),
+                    float(jnp.max(gbuffer.finite_view_z())),
+                ],
+                "reprojection_max_px": reproj_px,
+                "position_from_view_z_max_rel": pos_rel,
+            }
+            if previous is not None:
+                warp, still, frac = _warp_error(beauty, *previous, gbuffer, camera)
+                row["warp_mae"] = float(warp)
+                row["no_warp_mae"] = float(still)
+                row["warp_valid_fraction"] = float(frac)
+            rows.append(row)
+            previous = (beauty, camera)
+    all_frames = [f for frames in frames_by_scene.values() for f in frames]
+    _contact_sheet([frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png")
+    total_s = time.perf_counter() - started
+
+    summary = {
+        "resolution": [width, height],
+        "spp": args.spp,
+        "seed": args.seed,
+        "frames": len(all_frames),
+        "render_seconds": render_s,
+        "total_seconds": total_s,
+        "jax_backend": jax.default_backend(),
+        "rows": rows,
+    }
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    _write_atomic(out / "report.md", _report(summary))
+    print(f"[ssfx demo] {len(all_frames)} frames in {total_s:.1f} s (rendering {render_s:.1f} s)")
+    print(f"[ssfx demo] report: {(out / 'report.md').resolve()}")
+    return 0
+
+
+def _report(summary: dict) -> str:
+    w, h = summary["resolution"]
+    lines = [
+        "# ssfx demo report",
+        "",
+        f"{summary['frames']} frames of the built-in scenes at {w}x{h}, "
+        f"{summary['spp']} spp, seed {summary['seed']}; rendering "
+        f"{summary['render_seconds']:.1f} s, total {summary['total_seconds']:.1f} s "
+        f"(JAX on {summary['jax_backend']}).",
+        "",
+        "![previews](contact_sheet.png)",
+        "",
+        "## Camera model on rendered data",
+        "",
+        "Max distance between Mitsuba's position AOV projected through `ssfx.Camera`",
+        "and the pixel centres, and max relative error of positions rebuilt from",
+        "`view_z` alone.",
+        "",
+        "| scene | frame | variant | coverage | view_z range | reprojection max (px) "
+        "| position from view_z (rel) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in summary["rows"]:
+        lo, hi = r["view_z_range"]
+        lines.append(
+            f"| {r['scene']} | {r['frame']} | {r['variant']} | {r['coverage']:.2f} | "
+            f"{lo:.2f} - {hi:.2f} | {r['reprojection_max_px']:.2e} | "
+            f"{r['position_from_view_z_max_rel']:.2e} |"
+        )
+    warped = [r for r in summary["rows"] if "warp_mae" in r]
+    if warped:
+        lines += [
+            "",
+            "## Reprojection of the previous frame",
+            "",
+            "Mean absolute error against the current beauty of the previous beauty",
+            "warped with motion vectors from depth and the two cameras, and of the",
+            "previous beauty as it is (valid, on-screen pixels; moving objects and",
+            "disocclusions are included and keep the warped error above zero).",
+            "",
+            "| scene | frame | warped MAE | unwarped MAE | valid fraction |",
+            "|---|---|---|---|---|",
+        ]
+        for r in warped:
+            lines.append(
+                f"| {r['scene']} | {r['frame']} | {r['warp_mae']:.4f} | "
+                f"{r['no_warp_mae']:.4f} | {r['warp_valid_fraction']:.2f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
