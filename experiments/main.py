@@ -28,7 +28,6 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import ssfx
 import ssfx.io
@@ -38,11 +37,21 @@ DEFAULT_SPP = 64
 
 
 def _parse_args(argv):
-    parser = argparse.ArgumentParser(prog="python -m experiments.main", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    parser.add_argument("--res", default="x".join(map(str, DEFAULT_RESOLUTION)), help="WxH")
-    parser.add_argument("--spp", type=int, default=DEFAULT_SPP, help="beauty samples per pixel")
-    parser.add_argument("--scenes", default="all", help="comma-separated built-ins, or all")
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.main", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("out/demo"), help="output folder"
+    )
+    parser.add_argument(
+        "--res", default="x".join(map(str, DEFAULT_RESOLUTION)), help="WxH"
+    )
+    parser.add_argument(
+        "--spp", type=int, default=DEFAULT_SPP, help="beauty samples per pixel"
+    )
+    parser.add_argument(
+        "--scenes", default="all", help="comma-separated built-ins, or all"
+    )
     parser.add_argument("--seed", type=int, default=0)
     return parser.parse_args(argv)
 
@@ -52,9 +61,13 @@ def _camera_check(gbuffer: ssfx.GBuffer, camera: ssfx.Camera):
     """Max reprojection error (px) and max relative position error (covered pixels)."""
     covered = ~gbuffer.sky
     xy, _ = camera.project(gbuffer.position)
-    reproj = jnp.max(jnp.where(covered[..., None], jnp.abs(xy - camera.pixel_centers()), 0.0))
+    reproj = jnp.max(
+        jnp.where(covered[..., None], jnp.abs(xy - camera.pixel_centers()), 0.0)
+    )
     rebuilt = camera.position_from_view_z(gbuffer.finite_view_z())
-    scale = jnp.maximum(jnp.linalg.norm(gbuffer.position - camera.origin, axis=-1), 1e-6)
+    scale = jnp.maximum(
+        jnp.linalg.norm(gbuffer.position - camera.origin, axis=-1), 1e-6
+    )
     rel = jnp.linalg.norm(rebuilt - gbuffer.position, axis=-1) / scale
     return reproj, jnp.max(jnp.where(covered, rel, 0.0))
 
@@ -69,7 +82,9 @@ def _warp_error(beauty, prev_beauty, gbuffer, camera, prev_camera):
     keep = (valid > 0.999) & ~gbuffer.sky
     n = jnp.maximum(jnp.sum(keep), 1)
     warp = jnp.sum(jnp.where(keep[..., None], jnp.abs(warped - beauty), 0.0)) / (3 * n)
-    still = jnp.sum(jnp.where(keep[..., None], jnp.abs(prev_beauty - beauty), 0.0)) / (3 * n)
+    still = jnp.sum(jnp.where(keep[..., None], jnp.abs(prev_beauty - beauty), 0.0)) / (
+        3 * n
+    )
     return warp, still, jnp.mean(keep)
 
 
@@ -81,7 +96,9 @@ def _contact_sheet(frame_dirs: list[Path], path: Path) -> None:
     from skimage.io import imread
 
     kinds = ("beauty", "normal", "depth")
-    fig, axes = plt.subplots(len(frame_dirs), 3, figsize=(7.5, 2.1 * len(frame_dirs)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(frame_dirs), 3, figsize=(7.5, 2.1 * len(frame_dirs)), squeeze=False
+    )
     for row, frame in zip(axes, frame_dirs, strict=True):
         for ax, kind in zip(row, kinds, strict=True):
             preview = frame / f"preview_{kind}.png"
@@ -114,7 +131,9 @@ def main(argv=None) -> int:
     except ValueError:
         print(f"error: --res must look like 128x96, got {args.res!r}", file=sys.stderr)
         return 2
-    names = list(data_gen.list_scenes()) if args.scenes == "all" else args.scenes.split(",")
+    names = (
+        list(data_gen.list_scenes()) if args.scenes == "all" else args.scenes.split(",")
+    )
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     scene_root = out / "scenes"
@@ -126,7 +145,11 @@ def main(argv=None) -> int:
         frames_by_scene[name] = [
             Path(p)
             for p in data_gen.render_scene(
-                name, scene_root, resolution=(width, height), spp=args.spp, seed=args.seed
+                name,
+                scene_root,
+                resolution=(width, height),
+                spp=args.spp,
+                seed=args.seed,
             )
         ]
     render_s = time.perf_counter() - started
@@ -159,7 +182,9 @@ def main(argv=None) -> int:
             rows.append(row)
             previous = (beauty, camera)
     all_frames = [f for frames in frames_by_scene.values() for f in frames]
-    _contact_sheet([frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png")
+    _contact_sheet(
+        [frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png"
+    )
     total_s = time.perf_counter() - started
 
     summary = {
@@ -174,7 +199,10 @@ def main(argv=None) -> int:
     }
     _write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     _write_atomic(out / "report.md", _report(summary))
-    print(f"[ssfx demo] {len(all_frames)} frames in {total_s:.1f} s (rendering {render_s:.1f} s)")
+    print(
+        f"[ssfx demo] {len(all_frames)} frames in {total_s:.1f} s "
+        f"(rendering {render_s:.1f} s)"
+    )
     print(f"[ssfx demo] report: {(out / 'report.md').resolve()}")
     return 0
 

@@ -84,7 +84,9 @@ class Camera(eqx.Module):
         check_value(
             "world_to_camera",
             jnp.all(jnp.abs(rotation @ rotation.T - jnp.eye(3)) < 1e-4)
-            & jnp.all(jnp.abs(self.world_to_camera[3] - jnp.array([0, 0, 0, 1])) < 1e-6),
+            & jnp.all(
+                jnp.abs(self.world_to_camera[3] - jnp.array([0, 0, 0, 1])) < 1e-6
+            ),
             "a rigid transform (orthonormal rotation, last row 0 0 0 1)",
             "a non-rigid matrix",
         )
@@ -151,7 +153,12 @@ class Camera(eqx.Module):
         """Inverse of `world_to_camera` (rigid: rotation transposed)."""
         rot_t = self.world_to_camera[:3, :3].T
         c2w = jnp.eye(4, dtype=self.world_to_camera.dtype)
-        return c2w.at[:3, :3].set(rot_t).at[:3, 3].set(-rot_t @ self.world_to_camera[:3, 3])
+        return (
+            c2w.at[:3, :3]
+            .set(rot_t)
+            .at[:3, 3]
+            .set(-rot_t @ self.world_to_camera[:3, 3])
+        )
 
     @property
     def origin(self) -> Float[Array, "3"]:
@@ -197,13 +204,15 @@ class Camera(eqx.Module):
         """Camera (view) space points to world space."""
         return _transform_points(self.camera_to_world, _as_float(p_view))
 
-    def world_to_view_dir(self, d_world: Float[ArrayLike, "*s 3"]) -> Float[Array, "*s 3"]:
+    def world_to_view_dir(
+        self, d_world: Float[ArrayLike, "*s 3"]
+    ) -> Float[Array, "*s 3"]:
         """Rotate world-space directions (normals included: the map is rigid)."""
-        return jnp.einsum("ij,...j->...i", self.world_to_camera[:3, :3], _as_float(d_world))
+        return jnp.einsum(
+            "ij,...j->...i", self.world_to_camera[:3, :3], _as_float(d_world)
+        )
 
-    def view_to_pixel(
-        self, p_view: Float[ArrayLike, "*s 3"]
-    ) -> Float[Array, "*s 2"]:
+    def view_to_pixel(self, p_view: Float[ArrayLike, "*s 3"]) -> Float[Array, "*s 2"]:
         """Perspective projection of view-space points to `pixel_xy`.
 
         At `view_z == 0` the division is replaced by 0 (finite value and gradient);
@@ -255,8 +264,9 @@ class Camera(eqx.Module):
     ) -> Float[Array, "*s"]:
         """View-space depth of world-space points."""
         position = _as_float(position)
-        return jnp.einsum("j,...j->...", self.world_to_camera[2, :3], position) + (
-            self.world_to_camera[2, 3]
+        return (
+            jnp.einsum("j,...j->...", self.world_to_camera[2, :3], position)
+            + (self.world_to_camera[2, 3])
         )
 
     def position_from_view_z(

@@ -57,8 +57,15 @@ class GBuffer(eqx.Module):
             check_shape(name, getattr(self, name), (h, w, 3), "(height, width, 3)")
         for name in ("roughness", "material_id", "coverage"):
             check_shape(name, getattr(self, name), (h, w), "(height, width)")
-        for name in ("view_z", "position", "normal", "geo_normal", "albedo",
-                     "roughness", "coverage"):
+        for name in (
+            "view_z",
+            "position",
+            "normal",
+            "geo_normal",
+            "albedo",
+            "roughness",
+            "coverage",
+        ):
             check_floating(name, getattr(self, name))
 
     # -- shape ------------------------------------------------------------------
@@ -94,7 +101,9 @@ class GBuffer(eqx.Module):
         """Surface points in camera space."""
         return camera.world_to_view(self.position)
 
-    def finite_view_z(self, fill: float | ArrayLike | None = None) -> Float[Array, "h w"]:
+    def finite_view_z(
+        self, fill: float | ArrayLike | None = None
+    ) -> Float[Array, "h w"]:
         """`view_z` with sky pixels replaced by `fill` (default: the largest depth).
 
         Effects that must do arithmetic on sky pixels (and then discard it) use
@@ -129,7 +138,9 @@ class GBuffer(eqx.Module):
         check_shape("view_z", view_z, camera.shape, "the camera's (height, width)")
         covered = jnp.isfinite(view_z) & (view_z > 0)
         safe_z = jnp.where(covered, view_z, 1.0)
-        position = jnp.where(covered[..., None], camera.position_from_view_z(safe_z), 0.0)
+        position = jnp.where(
+            covered[..., None], camera.position_from_view_z(safe_z), 0.0
+        )
         normal = jnp.where(covered[..., None], safe_normalize(jnp.asarray(normal)), 0.0)
         geo = normal if geo_normal is None else jnp.asarray(geo_normal)
         h, w = camera.shape

@@ -76,6 +76,9 @@ the display window carry a camera; `read_image` reads part 0 of any file.
 - `OpenEXR.File(io.BytesIO(data), ...)` reads from memory, which lets this
   module check the magic number and version field itself and read the bytes
   once.
+- `OpenEXR.File(header, channels)` **mutates both dicts**: the arrays in
+  `channels` are replaced by `OpenEXR.Channel` objects and `dataWindow` /
+  `displayWindow` are added to `header`. Pass copies.
 - Channel names may not be empty or contain NUL; names or attribute names longer
   than 31 bytes set the long-names bit (version field `0x400`) automatically.
 """
@@ -903,8 +906,12 @@ def _base_header(shape: tuple[int, int], compression: str) -> dict[str, Any]:
 
 
 def _write_exr(path: str, header: dict, channels: dict[str, np.ndarray]) -> None:
-    """The one call into the binding that writes (a seam for tests)."""
-    OpenEXR.File(header, channels).write(path)
+    """The one call into the binding that writes (a seam for tests).
+
+    The binding mutates both dicts (arrays become `Channel` objects, windows are
+    added to the header), so it gets copies.
+    """
+    OpenEXR.File(dict(header), dict(channels)).write(path)
 
 
 def _target(path: str | os.PathLike, overwrite: bool) -> Path:

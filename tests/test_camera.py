@@ -8,7 +8,7 @@ import pytest
 
 import ssfx
 
-from .helpers import raises_named, directional_fd_check, tilted_camera
+from .helpers import directional_fd_check, raises_named, tilted_camera
 
 
 def test_look_at_axes_follow_openexr_convention():
@@ -109,7 +109,9 @@ def test_bad_arguments_name_themselves():
     with raises_named("width"):
         ssfx.Camera(world_to_camera=np.eye(4), fov_x=1.0, width=0, height=4)
     with raises_named("far"):
-        ssfx.Camera(world_to_camera=np.eye(4), fov_x=1.0, width=4, height=4, near=2.0, far=1.0)
+        ssfx.Camera(
+            world_to_camera=np.eye(4), fov_x=1.0, width=4, height=4, near=2.0, far=1.0
+        )
     with raises_named("rigid"):
         ssfx.Camera(world_to_camera=2 * np.eye(4), fov_x=1.0, width=4, height=4)
     cam = tilted_camera(4, 3)
@@ -146,17 +148,23 @@ def test_grad_project_wrt_points_and_pose():
         cam = _camera64()
         rng = np.random.default_rng(2)
         p = jnp.asarray(rng.uniform(-1, 1, (5, 3)))
-        directional_fd_check(lambda q: jnp.concatenate(
-            [a.reshape(-1) for a in cam.project(q)]), p)
+        directional_fd_check(
+            lambda q: jnp.concatenate([a.reshape(-1) for a in cam.project(q)]), p
+        )
+
         # Pose and intrinsics: perturb world_to_camera translation and fov.
         def by_pose(theta):
             c = eqx.tree_at(
                 lambda c: (c.world_to_camera, c.fov_x, c.jitter_px),
                 cam,
-                (cam.world_to_camera.at[:3, 3].add(theta[:3]), cam.fov_x + theta[3],
-                 cam.jitter_px + theta[4:6]),
+                (
+                    cam.world_to_camera.at[:3, 3].add(theta[:3]),
+                    cam.fov_x + theta[3],
+                    cam.jitter_px + theta[4:6],
+                ),
             )
             return c.project(p)[0]
+
         directional_fd_check(by_pose, jnp.zeros(6))
 
 

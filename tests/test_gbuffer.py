@@ -7,7 +7,7 @@ import pytest
 
 import ssfx
 
-from .helpers import raises_named, plane_gbuffer, tilted_camera
+from .helpers import plane_gbuffer, raises_named, tilted_camera
 
 
 def test_plane_gbuffer_sky_is_explicit_never_depth_zero():
@@ -29,7 +29,9 @@ def test_view_normal_faces_the_camera():
     n_view = gb.view_normal(cam)
     covered = ~gb.sky
     assert bool(jnp.all(n_view[covered][:, 2] < 0))
-    np.testing.assert_allclose(jnp.linalg.norm(n_view[covered], axis=-1), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(
+        jnp.linalg.norm(n_view[covered], axis=-1), 1.0, rtol=1e-5
+    )
     p_view = gb.view_position(cam)
     np.testing.assert_allclose(p_view[..., 2][covered], gb.view_z[covered], rtol=1e-5)
 
@@ -40,18 +42,28 @@ def test_finite_view_z_replaces_sky_and_has_finite_gradient():
     z = gb.finite_view_z()
     assert bool(jnp.all(jnp.isfinite(z)))
     assert float(z[0, 0]) == pytest.approx(float(jnp.max(gb.view_z[~gb.sky])))
-    g = jax.grad(lambda v: jnp.sum(ssfx.GBuffer.from_view_z(cam, v, gb.normal).finite_view_z()))(
-        gb.view_z
-    )
+    g = jax.grad(
+        lambda v: jnp.sum(ssfx.GBuffer.from_view_z(cam, v, gb.normal).finite_view_z())
+    )(gb.view_z)
     assert bool(jnp.all(jnp.isfinite(g)))
 
 
 def test_shape_mismatch_and_dtype_errors_name_the_field():
     cam = tilted_camera(4, 3)
     gb = plane_gbuffer(cam)
-    fields = {k: getattr(gb, k) for k in (
-        "view_z", "position", "normal", "geo_normal", "albedo", "roughness",
-        "material_id", "coverage")}
+    fields = {
+        k: getattr(gb, k)
+        for k in (
+            "view_z",
+            "position",
+            "normal",
+            "geo_normal",
+            "albedo",
+            "roughness",
+            "material_id",
+            "coverage",
+        )
+    }
     bad = dict(fields, albedo=jnp.zeros((3, 5, 3)))
     with raises_named("albedo"):
         ssfx.GBuffer(**bad)
@@ -70,6 +82,8 @@ def test_shape_mismatch_and_dtype_errors_name_the_field():
 
 def test_gbuffer_vmaps_over_frames():
     cam = tilted_camera(8, 6)
-    frames = jax.tree.map(lambda *a: jnp.stack(a), plane_gbuffer(cam), plane_gbuffer(cam, sky_rows=2))
+    frames = jax.tree.map(
+        lambda *a: jnp.stack(a), plane_gbuffer(cam), plane_gbuffer(cam, sky_rows=2)
+    )
     counts = jax.vmap(lambda g: jnp.sum(g.sky))(frames)
     assert counts.tolist()[1] >= 16 and counts.tolist()[0] < counts.tolist()[1]

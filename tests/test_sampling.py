@@ -7,13 +7,15 @@ import pytest
 
 import ssfx
 
-from .helpers import raises_named, directional_fd_check
+from .helpers import directional_fd_check, raises_named
 
 
 def _ramp(h=5, w=7, c=None):
     rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
     img = 10 * rows + cols
-    return jnp.asarray(img if c is None else np.stack([img * (k + 1) for k in range(c)], -1))
+    return jnp.asarray(
+        img if c is None else np.stack([img * (k + 1) for k in range(c)], -1)
+    )
 
 
 # -- fetches --------------------------------------------------------------------
@@ -68,7 +70,8 @@ def test_non_finite_positions_are_invalid_with_finite_gradients():
             assert bool(jnp.all(jnp.isfinite(v)))
             np.testing.assert_allclose(valid[:2], 0.0)
             g_img, g_xy = jax.grad(
-                lambda i, p: jnp.sum(fetch(i, p, border=border)[0]), argnums=(0, 1)
+                lambda i, p, f=fetch, b=border: jnp.sum(f(i, p, border=b)[0]),
+                argnums=(0, 1),
             )(img, xy)
             assert bool(jnp.all(jnp.isfinite(g_img)))
             assert bool(jnp.all(jnp.isfinite(g_xy)))
@@ -98,8 +101,12 @@ def test_grad_bilinear_wrt_image_and_coords(border):
         xy = xy.at[:, 1].set(jnp.asarray(rng.uniform(-0.7, 6.7, 12)))
         frac = (xy - 0.5) % 1.0
         xy = jnp.where((frac < 0.05) | (frac > 0.95), xy + 0.1, xy)
-        directional_fd_check(lambda i: ssfx.fetch_bilinear(i, xy, border=border)[0], img)
-        directional_fd_check(lambda p: ssfx.fetch_bilinear(img, p, border=border)[0], xy)
+        directional_fd_check(
+            lambda i: ssfx.fetch_bilinear(i, xy, border=border)[0], img
+        )
+        directional_fd_check(
+            lambda p: ssfx.fetch_bilinear(img, p, border=border)[0], xy
+        )
         if border == "zero":
             directional_fd_check(
                 lambda p: ssfx.fetch_bilinear(img, p, border=border)[1], xy
@@ -147,7 +154,9 @@ def test_safe_sqrt_and_div():
     np.testing.assert_allclose(ssfx.safe_sqrt(jnp.array([0.0, -1.0, 4.0])), [0, 0, 2])
     ok, _ = _grad_finite(lambda d: ssfx.safe_div(1.0, d), jnp.array([0.0, 2.0]))
     assert ok
-    np.testing.assert_allclose(ssfx.safe_div(1.0, jnp.array([0.0, 2.0]), fallback=7.0), [7, 0.5])
+    np.testing.assert_allclose(
+        ssfx.safe_div(1.0, jnp.array([0.0, 2.0]), fallback=7.0), [7, 0.5]
+    )
 
 
 def test_safe_normalize_and_norm():
