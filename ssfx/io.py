@@ -47,8 +47,8 @@ extra layers are `name.R/G/B(/A)` or `name.Y`.
 Files from other renderers that have only `worldToCamera` and `worldToNDC` get
 a camera derived from the matrices (field of view and jitter from the
 projection, `near`/`far` when the depth row encodes them, else the `Camera`
-defaults). Only single-part scanline or tiled files whose data window equals
-the display window carry a camera; `read_image` reads part 0 of any file.
+defaults). A camera is read only where the data window equals the display
+window. Multi-part files: every reader uses part 0.
 
 ## Facts about the OpenEXR 3.5.3 Python binding (checked by running it)
 
@@ -65,20 +65,37 @@ the display window carry a camera; `read_image` reads part 0 of any file.
   accepts only str, int32-range int, float and small float/int32 arrays.
 - Pixel data truncated or corrupt raises nothing when opening: the binding
   prints `Warning: Exception raised reading pixel data for part 0 - ...` through
-  Python's `sys.stdout` (this module captures it into the `ExrError`) and
-  returns a file with `len(parts) == 0`; OpenEXR Core also prints
-  `(EXR_ERR_...)` lines on the C-level stderr, which are left alone.
-- Corrupt string attributes or channel names raise `UnicodeDecodeError`;
+  Python's `sys.stdout` and returns a file with `len(parts) == 0`. This module
+  captures the warning into the `ExrError` (with `contextlib.redirect_stdout`,
+  so another thread's prints during a read are captured too). OpenEXR Core
+  also prints `(EXR_ERR_...)` lines on the C-level stderr, left alone.
+- An attribute whose type name is unknown (a flipped byte in `"string"`)
+  becomes an opaque attribute whose `repr` raises `UnicodeDecodeError`.
+  Corrupt string attributes or channel names raise `UnicodeDecodeError`;
   corrupt headers `RuntimeError`; missing parts `ValueError`.
+- Its header parser is lenient: a fixed-size attribute (`v2f`, `float`, ...)
+  may declare any size (one flipped size byte then hides the attributes that
+  follow, here all `ssfx.*` ones, and the file would pass as a foreign one),
+  and required attributes (`compression`, `lineOrder`, `screenWindowWidth`)
+  are recognised by name even when their type name is damaged. This module
+  walks the attribute list itself first (`_check_header_bytes`) and rejects
+  wrong sizes, sizes past the end, bad names and malformed channel lists.
+- A damaged entry of the chunk offset table is usually repaired by OpenEXR
+  (it rebuilds the table from the chunk leaders) and the data read is correct;
+  the checksum confirms it.
 - OpenEXR Core validates a huge (corrupt) data window against the file size
-  before allocating: thousands of random mutations of small G-buffers gave
-  no crash, hang or large allocation (see `tests/test_io_corruption.py`).
+  before allocating: ~30,000 random mutations of small G-buffers (all five
+  lossless compressions) gave no crash, hang or large allocation (see
+  `tests/test_io_corruption.py` for the 416 that run in the test suite).
 - `OpenEXR.File(io.BytesIO(data), ...)` reads from memory, which lets this
   module check the magic number and version field itself and read the bytes
   once.
 - `OpenEXR.File(header, channels)` **mutates both dicts**: the arrays in
   `channels` are replaced by `OpenEXR.Channel` objects and `dataWindow` /
   `displayWindow` are added to `header`. Pass copies.
+- Subsampled channels are written from a **full-size** array plus
+  `OpenEXR.Channel(pixels, xSampling, ySampling)` (a pre-subsampled array is
+  refused: "channel shapes differ"), but read back subsampled (`h / ys, w / xs`).
 - Channel names may not be empty or contain NUL; names or attribute names longer
   than 31 bytes set the long-names bit (version field `0x400`) automatically.
 """
@@ -95,9 +112,10 @@ import struct
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 import OpenEXR
-from jaxtyping import ArrayLike, Float
+from jaxtyping import ArrayLike, Float, Shaped
 
 from ._camera import Camera
 from ._gbuffer import GBuffer
@@ -231,13 +249,31 @@ def _canonical(value: Any) -> bytes:
         return b"a" + a.dtype.str.encode() + repr(a.shape).encode() + a.tobytes()
     if isinstance(value, list | tuple):
         parts = [_canonical(v) for v in value]
-        return b"t" + struct.pack("<q", len(parts)) + b"".join(
-            struct.pack("<q", len(p)) + p for p in parts
+        return (
+            b"t"
+            + struct.pack("<q", len(parts))
+            + b"".join(struct.pack("<q", len(p)) + p for p in parts)
         )
-    enum_value = getattr(value, "value", None)
+    try:
+        enum_value = getattr(value, "value", None)
+    except Exception:  # noqa: BLE001 (opaque attributes)
+        enum_value = None
     if isinstance(enum_value, int):
         return b"e" + type(value).__name__.encode() + struct.pack("<q", enum_value)
-    return b"?" + type(value).__name__.encode() + repr(value).encode()
+    return b"?" + type(value).__name__.encode() + _show(value).encode()
+
+
+def _show(value: Any, limit: int = 200) -> str:
+    """`repr` that never raises.
+
+    The binding's opaque attributes (unknown type names, e.g. after a flipped
+    byte) raise `UnicodeDecodeError` from `repr`.
+    """
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001
+        text = f"<unprintable {type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _checksum(header: dict, pixels: dict[str, np.ndarray]) -> str:
@@ -266,8 +302,9 @@ def _checksum(header: dict, pixels: dict[str, np.ndarray]) -> str:
 class _Exr:
     """One decoded single-part view of a file: header and channel arrays."""
 
-    def __init__(self, path: Path, header: dict, pixels: dict[str, np.ndarray],
-                 n_parts: int):
+    def __init__(
+        self, path: Path, header: dict, pixels: dict[str, np.ndarray], n_parts: int
+    ):
         self.path = path
         self.header = header
         self.pixels = pixels
@@ -281,8 +318,10 @@ class _Exr:
         return _window_shape(self.path, self.header, "dataWindow")
 
     def types(self) -> dict[str, str]:
-        return {name: _DTYPE_NAMES.get(a.dtype, str(a.dtype))
-                for name, a in self.pixels.items()}
+        return {
+            name: _DTYPE_NAMES.get(a.dtype, str(a.dtype))
+            for name, a in self.pixels.items()
+        }
 
 
 def _window_shape(path, header: dict, key: str) -> tuple[int, int]:
@@ -294,7 +333,7 @@ def _window_shape(path, header: dict, key: str) -> tuple[int, int]:
     except KeyError:
         raise ExrError(path, f"the header has no {key}") from None
     except (TypeError, ValueError):
-        raise ExrError(path, f"{key} is not a box2i: {header[key]!r}") from None
+        raise ExrError(path, f"{key} is not a box2i: {_show(header[key])}") from None
     width, height = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
     if width < 1 or height < 1:
         raise ExrError(path, f"{key} is empty: {lo.tolist()} to {hi.tolist()}")
@@ -306,17 +345,145 @@ def _check_magic(path: Path, data: bytes) -> None:
         raise ExrError(path, f"not an EXR file ({len(data)} bytes, too short)")
     if data[:4] != _MAGIC:
         raise ExrError(
-            path, f"not an EXR file (magic number {data[:4].hex(' ')}, "
-            f"expected {_MAGIC.hex(' ')})"
+            path,
+            f"not an EXR file (magic number {data[:4].hex(' ')}, "
+            f"expected {_MAGIC.hex(' ')})",
         )
     (version,) = struct.unpack("<I", data[4:8])
     if version & 0xFF != 2 or version & ~(0xFF | _VERSION_FLAGS):
         raise ExrError(
-            path, f"unsupported or corrupt EXR version field 0x{version:08x} "
-            "(expected version 2 with known flags)"
+            path,
+            f"unsupported or corrupt EXR version field 0x{version:08x} "
+            "(expected version 2 with known flags)",
         )
     if version & _DEEP_FLAG:
         raise ExrError(path, "deep (non-image) EXR data is not supported")
+
+
+# Byte sizes of the fixed-size attribute types of the EXR spec. OpenEXR itself
+# accepts e.g. a v2f attribute declaring 264 bytes and skips the rest, which
+# lets one flipped size byte hide the attributes after it.
+_FIXED_SIZES = {
+    "box2i": 16,
+    "box2f": 16,
+    "chromaticities": 32,
+    "compression": 1,
+    "deepImageState": 1,
+    "double": 8,
+    "envmap": 1,
+    "float": 4,
+    "int": 4,
+    "keycode": 28,
+    "lineOrder": 1,
+    "m33f": 36,
+    "m33d": 72,
+    "m44f": 64,
+    "m44d": 128,
+    "rational": 8,
+    "tiledesc": 9,
+    "timecode": 8,
+    "v2i": 8,
+    "v2f": 8,
+    "v2d": 16,
+    "v3i": 12,
+    "v3f": 12,
+    "v3d": 24,
+}
+_REQUIRED = (
+    "channels",
+    "compression",
+    "dataWindow",
+    "displayWindow",
+    "lineOrder",
+    "pixelAspectRatio",
+    "screenWindowCenter",
+    "screenWindowWidth",
+)
+
+
+def _c_string(path, data: bytes, pos: int, what: str) -> tuple[str, int]:
+    end = data.find(b"\0", pos, pos + 256)
+    if end < 0:
+        raise ExrError(path, f"corrupt header: unterminated {what} at byte {pos}")
+    raw = data[pos:end]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in text):
+        raise ExrError(path, f"corrupt header: {what} {raw[:40]!r} at byte {pos}")
+    return text, end + 1
+
+
+def _check_chlist(path, data: bytes, pos: int, end: int) -> None:
+    while pos < end and data[pos] != 0:
+        name, pos = _c_string(path, data, pos, "channel name")
+        if pos + 16 > end:
+            raise ExrError(path, f"corrupt header: channel list cut at {name!r}")
+        pixel_type, _, xs, ys = struct.unpack_from("<iB3xii", data, pos)
+        if pixel_type not in (0, 1, 2) or xs < 1 or ys < 1:
+            raise ExrError(
+                path,
+                f"corrupt header: channel {name!r} has pixel type "
+                f"{pixel_type}, sampling {xs}x{ys}",
+            )
+        pos += 16
+    if pos != end - 1 or data[pos] != 0:
+        raise ExrError(path, "corrupt header: channel list does not fill its size")
+
+
+def _check_header_bytes(path: Path, data: bytes) -> None:
+    """Walk the attribute list(s) before OpenEXR sees them.
+
+    OpenEXR's header parser is lenient (it accepts wrong sizes for fixed-size
+    types and resynchronises after garbage), so a damaged ssfx file could
+    otherwise lose its `ssfx.*` attributes and pass as a foreign file.
+    """
+    (version,) = struct.unpack_from("<I", data, 4)
+    pos, n = 8, len(data)
+    while True:  # one header per part; multi-part files end with an empty one
+        seen: set[str] = set()
+        while True:
+            if pos >= n:
+                raise ExrError(path, f"truncated header ({n} bytes)")
+            if data[pos] == 0:
+                pos += 1
+                break
+            name, pos = _c_string(path, data, pos, "attribute name")
+            type_name, pos = _c_string(path, data, pos, f"type of {name!r}")
+            if pos + 4 > n:
+                raise ExrError(path, f"truncated header in attribute {name!r}")
+            (size,) = struct.unpack_from("<i", data, pos)
+            pos += 4
+            if size < 0 or pos + size > n:
+                raise ExrError(
+                    path,
+                    f"corrupt header: attribute {name!r} declares {size} "
+                    f"bytes, the file has {n - pos} left",
+                )
+            fixed = _FIXED_SIZES.get(type_name)
+            if fixed is not None and size != fixed:
+                raise ExrError(
+                    path,
+                    f"corrupt header: {type_name} attribute {name!r} has "
+                    f"{size} bytes, expected {fixed}",
+                )
+            if name in seen:
+                raise ExrError(path, f"corrupt header: attribute {name!r} twice")
+            seen.add(name)
+            if type_name == "chlist":
+                _check_chlist(path, data, pos, pos + size)
+            pos += size
+        if not seen and version & 0x1000:
+            return
+        missing = [a for a in _REQUIRED if a not in seen]
+        if missing:
+            raise ExrError(
+                path,
+                f"corrupt header: required attributes missing: {', '.join(missing)}",
+            )
+        if not version & 0x1000:
+            return
 
 
 def _read(path: str | os.PathLike) -> _Exr:
@@ -331,6 +498,7 @@ def _read(path: str | os.PathLike) -> _Exr:
     except OSError as e:
         raise ExrError(path, f"cannot be read: {e.strerror or e}") from None
     _check_magic(path, data)
+    _check_header_bytes(path, data)
     printed = io.StringIO()
     try:
         # The binding reports pixel-data failures by printing a warning through
@@ -363,8 +531,11 @@ def _check_channels(exr: _Exr) -> None:
     if not exr.pixels:
         raise exr.error("the file has no channels")
     shape = exr.shape
-    bad = {n: a.shape for n, a in exr.pixels.items()
-           if not isinstance(a, np.ndarray) or a.shape != shape}
+    bad = {
+        n: a.shape
+        for n, a in exr.pixels.items()
+        if not isinstance(a, np.ndarray) or a.shape != shape
+    }
     if bad:
         listed = ", ".join(f"{n} {s}" for n, s in sorted(bad.items()))
         raise exr.error(
@@ -388,7 +559,7 @@ def _checksum_status(exr: _Exr) -> str:
             )
         return "absent"
     if not isinstance(stored, str):
-        return f"{_CHECKSUM} is not a string: {stored!r}"
+        return f"{_CHECKSUM} is not a string: {_show(stored)}"
     computed = _checksum(exr.header, exr.pixels)
     if stored != computed:
         return (
@@ -400,10 +571,11 @@ def _checksum_status(exr: _Exr) -> str:
 
 def _read_verified(path) -> _Exr:
     exr = _read(path)
+    # Version first: another version may checksum differently.
+    _check_version(exr.path, exr.header)
     status = _checksum_status(exr)
     if status not in ("ok", "absent"):
         raise exr.error(status)
-    _check_version(exr.path, exr.header)
     return exr
 
 
@@ -412,11 +584,12 @@ def _check_version(path, header: dict) -> None:
     if version is None:
         return
     if isinstance(version, bool) or not isinstance(version, int):
-        raise ExrError(path, f"{_VERSION_KEY} is not an int: {version!r}")
+        raise ExrError(path, f"{_VERSION_KEY} is not an int: {_show(version)}")
     if version != FORMAT_VERSION:
         raise ExrError(
-            path, f"unsupported format version {version} (this ssfx reads "
-            f"version {FORMAT_VERSION})"
+            path,
+            f"unsupported format version {version} (this ssfx reads "
+            f"version {FORMAT_VERSION})",
         )
 
 
@@ -438,8 +611,10 @@ def _group_layers(names) -> dict[str, list[str]]:
 
     def order(name: str):
         last = _layer_key(name)[1]
-        rank = len(_CHANNEL_ORDER) + 1 if last == "A" else _CHANNEL_ORDER.get(
-            last, len(_CHANNEL_ORDER)
+        rank = (
+            len(_CHANNEL_ORDER) + 1
+            if last == "A"
+            else _CHANNEL_ORDER.get(last, len(_CHANNEL_ORDER))
         )
         return (rank, last)
 
@@ -496,14 +671,14 @@ def camera_to_header(camera: Camera) -> dict[str, Any]:
 def _matrix(path, header: dict, key: str) -> np.ndarray:
     value = header[key]
     if not isinstance(value, np.ndarray) or value.shape != (4, 4):
-        raise ExrError(path, f"{key} is not a 4x4 matrix: {value!r}")
+        raise ExrError(path, f"{key} is not a 4x4 matrix: {_show(value)}")
     return value
 
 
 def _float_attr(path, header: dict, key: str) -> np.float32:
     value = header[key]
     if isinstance(value, bool) or not isinstance(value, float | int):
-        raise ExrError(path, f"{key} is not a float: {value!r}")
+        raise ExrError(path, f"{key} is not a float: {_show(value)}")
     return np.float32(value)
 
 
@@ -526,8 +701,9 @@ def camera_from_header(
     """
     if "worldToCamera" not in header:
         raise ExrError(
-            path, "no camera: the header has no worldToCamera attribute "
-            f"(attributes: {', '.join(sorted(header))})"
+            path,
+            "no camera: the header has no worldToCamera attribute "
+            f"(attributes: {', '.join(sorted(header))})",
         )
     _check_version(path, header)
     height, width = _window_shape(path, header, "dataWindow")
@@ -538,8 +714,9 @@ def camera_from_header(
             np.asarray(lo_data) != np.asarray(lo_disp)
         ):
             raise ExrError(
-                path, "no usable camera: the data window differs from the display "
-                "window (cropped or overscan images are not supported)"
+                path,
+                "no usable camera: the data window differs from the display "
+                "window (cropped or overscan images are not supported)",
             )
     w2c = np.asarray(_matrix(path, header, "worldToCamera"), np.float32).T
     try:
@@ -548,12 +725,15 @@ def camera_from_header(
             if missing:
                 raise ExrError(path, f"incomplete ssfx camera: missing {missing}")
             jitter = header["ssfx.jitterPx"]
-            jitter = np.asarray(jitter, np.float32) if isinstance(
-                jitter, np.ndarray | list | tuple
-            ) else None
+            jitter = (
+                np.asarray(jitter, np.float32)
+                if isinstance(jitter, np.ndarray | list | tuple)
+                else None
+            )
             if jitter is None or jitter.shape != (2,):
                 raise ExrError(
-                    path, f"ssfx.jitterPx is not 2 floats: {header['ssfx.jitterPx']!r}"
+                    path,
+                    f"ssfx.jitterPx is not 2 floats: {_show(header['ssfx.jitterPx'])}",
                 )
             return Camera(
                 world_to_camera=np.ascontiguousarray(w2c),
@@ -566,8 +746,9 @@ def camera_from_header(
             )
         if "worldToNDC" not in header:
             raise ExrError(
-                path, "no camera: worldToCamera is present but neither worldToNDC "
-                "nor ssfx.fovX gives the field of view"
+                path,
+                "no camera: worldToCamera is present but neither worldToNDC "
+                "nor ssfx.fovX gives the field of view",
             )
         ndc = np.asarray(_matrix(path, header, "worldToNDC"), np.float64).T
         return _camera_from_ndc(path, w2c, ndc, width, height)
@@ -590,8 +771,15 @@ def _camera_from_ndc(path, w2c, ndc, width: int, height: int) -> Camera:
         raise ExrError(path, "worldToNDC is not a perspective projection")
     proj = proj / scale
     tol = 1e-4 * max(1.0, float(np.max(np.abs(proj[:2, :3]))))
-    off_diagonal = [proj[3, 0], proj[3, 1], proj[3, 3], proj[0, 1], proj[1, 0],
-                    proj[0, 3], proj[1, 3]]
+    off_diagonal = [
+        proj[3, 0],
+        proj[3, 1],
+        proj[3, 3],
+        proj[0, 1],
+        proj[1, 0],
+        proj[0, 3],
+        proj[1, 3],
+    ]
     fx, fy = proj[0, 0] * width, -proj[1, 1] * height
     if (
         max(abs(v) for v in off_diagonal) > tol
@@ -599,8 +787,9 @@ def _camera_from_ndc(path, w2c, ndc, width: int, height: int) -> Camera:
         or abs(fx - fy) > 1e-3 * fx
     ):
         raise ExrError(
-            path, "worldToNDC is not a pinhole projection with square pixels, "
-            "looking down +z, that ssfx can represent"
+            path,
+            "worldToNDC is not a pinhole projection with square pixels, "
+            "looking down +z, that ssfx can represent",
         )
     fov_x = 2.0 * math.atan(width / (2.0 * fx))
     jitter = [(0.5 - proj[0, 2]) * width, (0.5 - proj[1, 2]) * height]
@@ -623,8 +812,10 @@ def _camera_from_ndc(path, w2c, ndc, width: int, height: int) -> Camera:
 
 
 def read_gbuffer(path: str | os.PathLike) -> tuple[GBuffer, Camera]:
-    """Read a G-buffer and its camera written by `write_gbuffer` (or any renderer
-    using the channel layout of the module docstring).
+    """Read a G-buffer and its camera.
+
+    Files from `write_gbuffer` or from any renderer that uses the channel layout
+    of the module docstring.
 
     **Arguments:**
 
@@ -652,12 +843,14 @@ def read_gbuffer(path: str | os.PathLike) -> tuple[GBuffer, Camera]:
             f"half precision geometry: {', '.join(half)} are HALF; view_z, "
             "position and normals must be FLOAT (float32)"
         )
+    allowed = {field: ("FLOAT", "HALF") for field in GBUFFER_CHANNELS}
+    allowed.update({field: ("FLOAT",) for field in _GEOMETRY})
+    allowed["material_id"] = ("UINT",)
     wrong = [
         f"{c} is {types[c]}"
         for field, chans in GBUFFER_CHANNELS.items()
         for c in chans
-        if (types[c] != "UINT") == (field == "material_id")
-        or (field in _GEOMETRY and types[c] != "FLOAT")
+        if types[c] not in allowed[field]
     ]
     if wrong:
         raise exr.error(
@@ -698,8 +891,9 @@ def read_layers(path: str | os.PathLike) -> dict[str, np.ndarray]:
     **Raises:** `ExrError` for a missing or damaged file.
     """
     exr = _read_verified(path)
-    return {layer: _stack(exr, chans) for layer, chans in
-            _group_layers(exr.pixels).items()}
+    return {
+        layer: _stack(exr, chans) for layer, chans in _group_layers(exr.pixels).items()
+    }
 
 
 def read_image(
@@ -751,8 +945,11 @@ def _jsonable(value: Any) -> Any:
         return [_jsonable(v) for v in value]
     if isinstance(value, str | int | float) or value is None:
         return value
-    name = getattr(value, "name", None)
-    return name if isinstance(name, str) else repr(value)
+    try:
+        name = getattr(value, "name", None)
+    except Exception:  # noqa: BLE001
+        name = None
+    return name if isinstance(name, str) else _show(value, 1000)
 
 
 def _stats(a: np.ndarray) -> dict[str, Any]:
@@ -770,8 +967,14 @@ def _stats(a: np.ndarray) -> dict[str, Any]:
         mean = float(np.mean(finite, dtype=np.float64))
     else:
         lo = hi = mean = None
-    return {"type": kind, "min": lo, "max": hi, "mean": mean,
-            "nan": n_nan, "inf": n_inf}
+    return {
+        "type": kind,
+        "min": lo,
+        "max": hi,
+        "mean": mean,
+        "nan": n_nan,
+        "inf": n_inf,
+    }
 
 
 def exr_info(path: str | os.PathLike) -> dict[str, Any]:
@@ -874,7 +1077,10 @@ def _user_attributes(attributes: dict | None) -> dict[str, Any]:
         elif isinstance(value, np.ndarray | tuple):
             a = np.asarray(value)
             if a.dtype not in (np.float32, np.float64, np.int32) or a.shape not in (
-                (2,), (3,), (3, 3), (4, 4)
+                (2,),
+                (3,),
+                (3, 3),
+                (4, 4),
             ):
                 raise TypeError(
                     f"{where}: arrays must be float32/float64/int32 of shape (2,), "
@@ -1002,7 +1208,9 @@ def write_gbuffer(
     **Returns:** the path written.
     """
     if not isinstance(gbuffer, GBuffer):
-        raise TypeError(f"`gbuffer` must be an ssfx.GBuffer, got {type(gbuffer).__name__}")
+        raise TypeError(
+            f"`gbuffer` must be an ssfx.GBuffer, got {type(gbuffer).__name__}"
+        )
     if not isinstance(camera, Camera):
         raise TypeError(f"`camera` must be an ssfx.Camera, got {type(camera).__name__}")
     if tuple(gbuffer.shape) != camera.shape:
@@ -1020,7 +1228,7 @@ def write_gbuffer(
                 raise ValueError("`gbuffer.material_id` must be >= 0 (stored as UINT)")
             a = a.astype(np.uint32)
         else:
-            if not np.issubdtype(a.dtype, np.floating):
+            if not jnp.issubdtype(a.dtype, jnp.floating):
                 raise TypeError(f"`gbuffer.{field}` must be floating, got {a.dtype}")
             a = a.astype(np.float32)
         if len(names) == 1:
@@ -1036,7 +1244,7 @@ def write_gbuffer(
 
 def _image_channels(name: str, prefix: str, image, shape=None) -> dict[str, np.ndarray]:
     a = _host(name, image)
-    if not np.issubdtype(a.dtype, np.floating):
+    if not jnp.issubdtype(a.dtype, jnp.floating):
         raise TypeError(f"`{name}` must be a floating-point array, got dtype {a.dtype}")
     if a.ndim == 2:
         letters = ("Y",)
@@ -1059,15 +1267,15 @@ def _image_channels(name: str, prefix: str, image, shape=None) -> dict[str, np.n
 
 def write_image(
     path: str | os.PathLike,
-    image: Float[ArrayLike, "h w *c"],
+    image: Shaped[ArrayLike, "h w *c"],
     *,
     camera: Camera | None = None,
-    layers: dict[str, Float[ArrayLike, "h w *c"]] | None = None,
+    layers: dict[str, ArrayLike] | None = None,
     overwrite: bool = False,
     attributes: dict[str, Any] | None = None,
     compression: str = "zip",
 ) -> Path:
-    """Write a float32 image (and optional extra layers) to an EXR file, atomically.
+    """Write a float32 image (and optional extra layers) to an EXR, atomically.
 
     **Arguments:**
 
@@ -1101,7 +1309,9 @@ def write_image(
     header = _base_header(shape, compression)
     if camera is not None:
         if not isinstance(camera, Camera):
-            raise TypeError(f"`camera` must be an ssfx.Camera, got {type(camera).__name__}")
+            raise TypeError(
+                f"`camera` must be an ssfx.Camera, got {type(camera).__name__}"
+            )
         if camera.shape != shape:
             raise ValueError(
                 f"`camera` is {camera.shape} (height, width) but `image` is {shape}"

@@ -1,0 +1,85 @@
+"""data_gen: G-buffers and path-traced references from Mitsuba 3.
+
+The project's only Mitsuba client (`ssfx` never imports Mitsuba). Mitsuba is
+imported lazily, after `choose_variant()` has picked a variant that works here.
+
+Main entry points:
+
+- `list_scenes()`: the built-in procedural scenes and what each stresses.
+- `render_scene(scene, out_dir, ...)`: frame folders with `gbuffer.exr`,
+  `ref_beauty.exr`, `meta.json` and PNG previews (resumable).
+- `render_gbuffer(scene, sensor)`: an `ssfx.GBuffer` and `ssfx.Camera` from a
+  loaded Mitsuba scene and sensor (no files).
+- `load_frame(scene, index, resolution)`: a loaded scene, sensor and frame
+  spec, for tests and notebooks.
+"""
+
+from __future__ import annotations
+
+from .beauty import render_reference as render_reference
+from .camera import (
+    camera_from_sensor as camera_from_sensor,
+    camera_from_spec as camera_from_spec,
+    make_sensor as make_sensor,
+    sensor_dict as sensor_dict,
+)
+from .gbuffer import (
+    material_table as material_table,
+    mitsuba_aovs as mitsuba_aovs,
+    render_gbuffer as render_gbuffer,
+)
+from .render import (
+    DEFAULT_RESOLUTION as DEFAULT_RESOLUTION,
+    DEFAULT_SPP as DEFAULT_SPP,
+    FORMAT_VERSION as FORMAT_VERSION,
+    FrameConflictError as FrameConflictError,
+    read_meta as read_meta,
+    render_frame as render_frame,
+    render_scene as render_scene,
+)
+from .scenes import (
+    BUILTIN_SCENES as BUILTIN_SCENES,
+    CameraSpec as CameraSpec,
+    Frame as Frame,
+    SceneError as SceneError,
+    XmlScene as XmlScene,
+    get_scene as get_scene,
+    list_scenes as list_scenes,
+)
+from .variant import choose_variant as choose_variant, set_variant as set_variant
+
+
+def load_frame(
+    scene,
+    index: int = 0,
+    resolution: tuple[int, int] = DEFAULT_RESOLUTION,
+    *,
+    variant: str | None = None,
+    jitter_px: tuple[float, float] | None = None,
+    camera: CameraSpec | None = None,
+):
+    """Load frame `index` of a scene and make its sensor.
+
+    **Arguments:**
+
+    - `scene`: a built-in name, an XML path, or a scene source.
+    - `index`: the frame (its jitter unless `jitter_px` is given).
+    - `resolution`: `(width, height)`.
+    - `variant`: Mitsuba variant (default `choose_variant()`).
+    - `jitter_px`, `camera`: override the frame's jitter and camera (tests use
+      these to vary the fov and the principal point).
+
+    **Returns:** `(mi_scene, sensor, frame)`.
+    """
+    set_variant(variant)
+    source = get_scene(scene)
+    frame = source.frame(index)
+    spec = camera or frame.camera
+    jitter = frame.jitter_px if jitter_px is None else jitter_px
+    sensor = make_sensor(spec, tuple(resolution), jitter_px=tuple(jitter))
+    return source.load(frame), sensor, frame
+
+
+def render_all(out_dir, **kwargs) -> dict[str, list]:
+    """`render_scene` for every built-in scene; returns name -> frame folders."""
+    return {name: render_scene(name, out_dir, **kwargs) for name in BUILTIN_SCENES}

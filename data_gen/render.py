@@ -1,0 +1,427 @@
+"""Rendering scenes into frame folders, resumably.
+
+Layout::
+
+    OUT/<scene>/frame_0000/
+        gbuffer.exr          ssfx.io G-buffer + camera (float32, box filter, 1 spp)
+        ref_beauty.exr       path-traced RGB, layer `stderr` (standard error)
+        ref_dof.exr          thin-lens reference (depth_range, unjittered frames)
+        meta.json            written last: its presence marks a complete frame
+        preview_beauty.png, preview_normal.png, preview_depth.png
+
+Every file is written to a temporary name and renamed into place. A frame
+whose `meta.json` matches the request (scene hash, resolution, spp, passes,
+seed, format version) is skipped; one that does not is an error unless
+`force=True`. Same seed, same bits: renders use the box filter and seeds
+derived from `(seed, frame, pass)`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import secrets
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .beauty import DEFAULT_PASSES, render_reference
+from .scenes import Frame, SceneSource, XmlScene, get_scene
+from .variant import set_variant
+
+FORMAT_VERSION = 1
+"""Version of the frame-folder layout and `meta.json` schema."""
+
+DEFAULT_RESOLUTION = (256, 192)
+DEFAULT_SPP = 64
+MATCH_KEYS = ("format_version", "scene_hash", "resolution", "spp", "passes", "seed")
+
+
+class FrameConflictError(ValueError):
+    """An existing frame folder was rendered with other settings (use `force`)."""
+
+
+def frame_dir(out_dir: str | os.PathLike, scene_name: str, index: int) -> Path:
+    return Path(out_dir) / scene_name / f"frame_{index:04d}"
+
+
+def _check_out_dir(out_dir: str | os.PathLike) -> Path:
+    out = Path(out_dir).expanduser()
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"output folder {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise NotADirectoryError(
+            f"cannot create output folder {out}: a parent is not a folder"
+        ) from None
+    except PermissionError:
+        raise PermissionError(
+            f"cannot create output folder {out}: permission denied"
+        ) from None
+    except NotADirectoryError:
+        raise NotADirectoryError(
+            f"cannot create output folder {out}: a parent is not a folder"
+        ) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise PermissionError(f"output folder {out} is not writable")
+    return out
+
+
+def _check_resolution(resolution) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in resolution)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"resolution must be (width, height), got {resolution!r}"
+        ) from None
+    if w < 1 or h < 1 or w > 16384 or h > 16384:
+        raise ValueError(f"resolution must be within 1..16384 pixels, got {w}x{h}")
+    return w, h
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+    try:
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=False, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def read_meta(folder: str | os.PathLike) -> dict | None:
+    """A frame folder's `meta.json`, or `None` when absent or unreadable."""
+    path = Path(folder) / "meta.json"
+    try:
+        with open(path) as f:
+            meta = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
+def _expected(frame: Frame, resolution, spp, passes, seed) -> dict:
+    return {
+        "format_version": FORMAT_VERSION,
+        "scene_hash": frame.content_hash(resolution),
+        "resolution": [int(resolution[0]), int(resolution[1])],
+        "spp": int(spp),
+        "passes": int(passes),
+        "seed": int(seed),
+    }
+
+
+def _mismatch(meta: dict, expected: dict) -> list[str]:
+    return [
+        f"{k}: {meta.get(k)!r} on disk, {expected[k]!r} requested"
+        for k in MATCH_KEYS
+        if meta.get(k) != expected[k]
+    ]
+
+
+class _SceneCache:
+    """Reload a built-in only when its description (not just the camera) changes."""
+
+    def __init__(self, source: SceneSource):
+        self.source = source
+        self.key = None
+        self.scene = None
+
+    def get(self, frame: Frame):
+        import mitsuba as mi
+
+        key = (frame.source_hash, mi.variant())
+        if key != self.key:
+            self.scene, self.key = self.source.load(frame), key
+        return self.scene
+
+
+def render_frame(
+    source: SceneSource,
+    frame: Frame,
+    folder: Path,
+    *,
+    resolution: tuple[int, int],
+    spp: int,
+    seed: int,
+    passes: int,
+    variant: str,
+    scene=None,
+    previews: bool = True,
+) -> dict:
+    """Render one frame into `folder` (created); returns its `meta.json` dict."""
+    import mitsuba as mi
+
+    from ssfx.io import write_gbuffer, write_image
+
+    from . import preview
+    from .camera import make_sensor
+    from .gbuffer import material_table, render_gbuffer
+
+    times: dict[str, float] = {}
+    t_start = time.perf_counter()
+    folder.mkdir(parents=True, exist_ok=True)
+    meta_path = folder / "meta.json"
+    if meta_path.exists():  # being replaced: never leave a stale "complete" mark
+        meta_path.unlink()
+
+    t = time.perf_counter()
+    scene = scene if scene is not None else source.load(frame)
+    table = material_table(scene)
+    sensor = make_sensor(frame.camera, resolution, jitter_px=frame.jitter_px, spp=spp)
+    times["load"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    gbuffer, camera, aovs = render_gbuffer(scene, sensor, table=table)
+    times["gbuffer"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    beauty, stderr = render_reference(
+        scene, sensor, spp=spp, seed=seed, frame=frame.index, passes=passes
+    )
+    times["beauty"] = time.perf_counter() - t
+
+    expected = _expected(frame, resolution, spp, passes, seed)
+    attrs = {
+        "data_gen.scene": frame.scene,
+        "data_gen.sceneHash": expected["scene_hash"],
+        "data_gen.frame": int(frame.index),
+        "data_gen.spp": int(spp),
+        "data_gen.seed": int(seed),
+        "data_gen.variant": variant,
+        "data_gen.mitsuba": mi.__version__,
+    }
+    references: dict[str, Any] = {}
+    t = time.perf_counter()
+    write_gbuffer(
+        folder / "gbuffer.exr", gbuffer, camera, overwrite=True, attributes=attrs
+    )
+    layers = {} if stderr is None else {"stderr": stderr}
+    write_image(
+        folder / "ref_beauty.exr",
+        beauty,
+        camera=camera,
+        layers=layers,
+        overwrite=True,
+        attributes={**attrs, "data_gen.reference": "beauty"},
+    )
+    references["beauty"] = {
+        "file": "ref_beauty.exr",
+        "integrator": scene.integrator().class_name(),
+        "stderr_layer": "stderr" if stderr is not None else None,
+        "mean_stderr": None if stderr is None else float(np.mean(stderr)),
+    }
+    times["write"] = time.perf_counter() - t
+
+    dof = frame.references.get("dof")
+    if dof is not None:
+        if tuple(frame.jitter_px) == (0.0, 0.0) and frame.camera.principal_point == (
+            0,
+            0,
+        ):
+            t = time.perf_counter()
+            thin = make_sensor(frame.camera, resolution, spp=spp, thin_lens=dof)
+            image, err = render_reference(
+                scene,
+                thin,
+                spp=spp,
+                seed=seed,
+                frame=frame.index,
+                passes=passes,
+                tag="dof",
+            )
+            times["dof"] = time.perf_counter() - t
+            write_image(
+                folder / "ref_dof.exr",
+                image,
+                camera=camera,
+                layers={} if err is None else {"stderr": err},
+                overwrite=True,
+                attributes={
+                    **attrs,
+                    "data_gen.reference": "dof",
+                    "data_gen.apertureRadius": float(dof["aperture_radius"]),
+                    "data_gen.focusDistance": float(dof["focus_distance"]),
+                },
+            )
+            references["dof"] = {
+                "file": "ref_dof.exr",
+                "aperture_radius": float(dof["aperture_radius"]),
+                "focus_distance": float(dof["focus_distance"]),
+                "lens": "thin lens, uniform disk aperture at the camera origin, "
+                "focus plane view_z = focus_distance",
+                "stderr_layer": "stderr" if err is not None else None,
+            }
+        else:
+            references["dof"] = {
+                "file": None,
+                "skipped": "Mitsuba's thinlens takes no principal point offset "
+                "(jittered frame)",
+            }
+
+    files = ["gbuffer.exr", "ref_beauty.exr"] + (
+        ["ref_dof.exr"] if "dof" in references and references["dof"].get("file") else []
+    )
+    if previews:
+        t = time.perf_counter()
+        cov = np.asarray(gbuffer.coverage)
+        preview.write_png(folder / "preview_beauty.png", preview.tonemap(beauty))
+        preview.write_png(
+            folder / "preview_normal.png",
+            preview.normal_image(np.asarray(gbuffer.normal), cov),
+        )
+        preview.write_png(
+            folder / "preview_depth.png",
+            preview.depth_image(np.asarray(gbuffer.view_z), cov),
+        )
+        files += ["preview_beauty.png", "preview_normal.png", "preview_depth.png"]
+        times["previews"] = time.perf_counter() - t
+    times["total"] = time.perf_counter() - t_start
+
+    covered = np.asarray(gbuffer.coverage) > 0
+    view_z = np.asarray(gbuffer.view_z)
+    meta = {
+        **expected,
+        "scene": frame.scene,
+        "scene_source": str(source.path) if isinstance(source, XmlScene) else "builtin",
+        "source_hash": frame.source_hash,
+        "frame": int(frame.index),
+        "mitsuba_version": mi.__version__,
+        "variant": variant,
+        "camera": {
+            "world_to_camera": np.asarray(camera.world_to_camera, np.float64).tolist(),
+            "fov_x_deg": float(np.degrees(np.float64(camera.fov_x))),
+            "width": camera.width,
+            "height": camera.height,
+            "near": float(camera.near),
+            "far": float(camera.far),
+            "jitter_px": np.asarray(camera.jitter_px, np.float64).tolist(),
+        },
+        "coverage": float(covered.mean()),
+        "view_z_range": (
+            [float(view_z[covered].min()), float(view_z[covered].max())]
+            if covered.any()
+            else None
+        ),
+        "references": references,
+        "materials": aovs["materials"],
+        "info": frame.info,
+        "files": files,
+        "render_time_s": {k: round(v, 4) for k, v in times.items()},
+        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(
+            timespec="seconds"
+        ),
+        "python": sys.version.split()[0],
+    }
+    _write_json(meta_path, meta)
+    return meta
+
+
+def render_scene(
+    scene: str | os.PathLike | SceneSource,
+    out_dir: str | os.PathLike,
+    *,
+    resolution: tuple[int, int] | None = None,
+    spp: int = DEFAULT_SPP,
+    frames: int | None = None,
+    seed: int = 0,
+    force: bool = False,
+    variant: str | None = None,
+    passes: int = DEFAULT_PASSES,
+    previews: bool = True,
+    progress: bool = True,
+) -> list[Path]:
+    """Render every frame of a scene into `out_dir/<scene>/frame_NNNN/`.
+
+    **Arguments:**
+
+    - `scene`: a built-in name (`list_scenes()`), or a Mitsuba XML file.
+    - `out_dir`: the output folder (created).
+    - `resolution`: `(width, height)`; default 256x192 for built-ins, the
+      file's film size for XML scenes.
+    - `spp`: samples per pixel of the references.
+    - `frames`: number of frames (default: the scene's, 8 for `camera_path`,
+      else 1). Frame `i` is the same whatever the count; frames after the
+      first are jittered (Halton 2, 3).
+    - `seed`: base seed (0 <= seed < 2**31); pass seeds derive from it.
+    - `force`: re-render frames that exist with other settings (else
+      `FrameConflictError`), and frames that exist with the same settings.
+    - `variant`: Mitsuba variant (default `choose_variant()`).
+    - `passes`: independent passes per reference, for the `stderr` layer.
+    - `previews`, `progress`: write PNG previews; show a tqdm bar.
+
+    **Returns:** the frame folders, in order (skipped ones included).
+    """
+    variant = set_variant(variant)
+    if not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**31:
+        raise ValueError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    if not isinstance(spp, int | np.integer) or spp < 1:
+        raise ValueError(f"spp must be a positive integer, got {spp!r}")
+    if not isinstance(passes, int | np.integer) or passes < 1:
+        raise ValueError(f"passes must be a positive integer, got {passes!r}")
+    source = get_scene(scene)
+    count = source.default_frames if frames is None else int(frames)
+    if count < 1:
+        raise ValueError(f"frames must be >= 1, got {frames!r}")
+    out = _check_out_dir(out_dir)
+    frame_specs = [source.frame(i) for i in range(count)]
+    if resolution is None:
+        resolution = getattr(source, "film_size", None) or DEFAULT_RESOLUTION
+    resolution = _check_resolution(resolution)
+    passes = min(int(passes), int(spp))
+
+    todo, conflicts, folders = [], [], []
+    for frame in frame_specs:
+        folder = frame_dir(out, source.name, frame.index)
+        folders.append(folder)
+        meta = read_meta(folder)
+        if meta is None:
+            todo.append((frame, folder))
+            continue
+        diff = _mismatch(meta, _expected(frame, resolution, spp, passes, seed))
+        if force:
+            todo.append((frame, folder))
+        elif diff:
+            conflicts.append(f"{folder}: {'; '.join(diff)}")
+    if conflicts:
+        raise FrameConflictError(
+            f"{len(conflicts)} existing frame(s) were rendered with other settings "
+            f"(use force / --force to re-render): {conflicts[0]}"
+        )
+
+    from tqdm import tqdm
+
+    cache = _SceneCache(source)
+    bar = tqdm(
+        todo,
+        desc=f"{source.name} {resolution[0]}x{resolution[1]} {spp}spp",
+        unit="frame",
+        disable=not progress or not todo,
+        file=sys.stderr,
+    )
+    for frame, folder in bar:
+        meta = render_frame(
+            source,
+            frame,
+            folder,
+            resolution=resolution,
+            spp=spp,
+            seed=int(seed),
+            passes=passes,
+            variant=variant,
+            scene=cache.get(frame),
+            previews=previews,
+        )
+        bar.set_postfix_str(
+            f"frame {frame.index}: {meta['render_time_s']['total']:.1f} s"
+        )
+    return folders

@@ -1,0 +1,288 @@
+"""Draw the figures of docs/conventions.md into docs/figures/.
+
+    .venv/bin/python docs/figures/make_figures.py
+
+- `camera_space.png`: ssfx (OpenEXR) camera space next to Mitsuba's, and the
+  pixel grid with its centres, NDC corners and a jitter offset (a diagram).
+- `projection.png`: computed with ssfx itself: a world-space grid and a cube
+  projected by `Camera.project`, and the motion vectors `Camera.motion_vectors`
+  gives for a sideways camera move over a ground plane.
+
+Deterministic; each PNG is well under 200 KB.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import jax.numpy as jnp  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import FancyArrowPatch, Rectangle  # noqa: E402
+
+from ssfx import Camera  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+DPI = 110
+# No timestamps in the PNG metadata: rerunning the script gives the same bytes.
+PNG_META = {"Software": None}
+
+
+def _arrow(ax, start, end, color, text, text_offset=(0, 0), **kw):
+    ax.add_patch(
+        FancyArrowPatch(
+            start,
+            end,
+            arrowstyle="-|>",
+            mutation_scale=14,
+            lw=2,
+            color=color,
+            **kw,
+        )
+    )
+    ax.annotate(
+        text,
+        end,
+        xytext=text_offset,
+        textcoords="offset points",
+        color=color,
+        fontsize=11,
+        ha="center",
+        va="center",
+    )
+
+
+def _camera_panel(ax, title, x_sign):
+    """A camera looking into the page: x and y in the image plane, z into it."""
+    ax.set_title(title, fontsize=11)
+    ax.set_xlim(-1.6, 1.6)
+    ax.set_ylim(-1.35, 1.45)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    # The image plane as seen from behind the camera (the viewer's side).
+    ax.add_patch(Rectangle((-1.2, -0.8), 2.4, 1.6, fill=False, lw=1, color="0.6"))
+    ax.text(-1.15, 0.72, "image (as seen)", fontsize=8, color="0.5", va="top")
+    o = (0.0, 0.0)
+    _arrow(ax, o, (0.95 * x_sign, 0.0), "tab:red", "+x", (12 * x_sign, 0))
+    _arrow(ax, o, (0.0, 0.75), "tab:green", "+y", (0, 9))
+    # +z points away from the viewer, into the scene: drawn as a circled cross.
+    ax.plot(*o, marker="o", ms=13, mfc="white", mec="tab:blue", mew=2)
+    ax.plot(*o, marker="x", ms=8, color="tab:blue", mew=2)
+    ax.annotate(
+        "+z forward\n(into the page)",
+        o,
+        xytext=(-22, -24),
+        textcoords="offset points",
+        color="tab:blue",
+        fontsize=9,
+        ha="center",
+        va="top",
+    )
+
+
+def _pixel_panel(ax):
+    w, h = 4, 3
+    ax.set_title("pixel coordinates, NDC and jitter", fontsize=11)
+    ax.set_xlim(-0.9, w + 0.9)
+    ax.set_ylim(h + 0.9, -0.9)  # rows go down
+    ax.set_aspect("equal")
+    ax.axis("off")
+    for i in range(h):
+        for j in range(w):
+            ax.add_patch(
+                Rectangle((j, i), 1, 1, fill=False, lw=1, color="0.55", zorder=1)
+            )
+            ax.plot(j + 0.5, i + 0.5, "k.", ms=5, zorder=3)
+    ax.text(
+        1.5,
+        1.62,
+        "row 1, col 1\ncentre (1.5, 1.5)",
+        fontsize=7.5,
+        ha="center",
+        va="top",
+        zorder=4,
+        bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1},
+    )
+    ax.add_patch(
+        Rectangle((1, 1), 1, 1, fill=True, color="tab:orange", alpha=0.25, zorder=0)
+    )
+    # Axes of pixel_xy from the top-left image corner.
+    _arrow(ax, (0, 0), (w + 0.6, 0), "tab:red", "x (col)", (4, -10))
+    _arrow(ax, (0, 0), (0, h + 0.6), "tab:green", "y (row)", (-20, 0))
+    ax.annotate(
+        "(0, 0)\nNDC (0, 0)", (0, 0), xytext=(-10, 14), textcoords="offset points",
+        fontsize=8, ha="center", va="bottom",
+    )  # fmt: skip
+    ax.annotate(
+        f"({w}, {h}) = (W, H)\nNDC (1, 1)", (w, h), xytext=(2, -14),
+        textcoords="offset points", fontsize=8, ha="left", va="top",
+    )  # fmt: skip
+    # Jitter: the jittered pixel centre sees the unjittered image at centre + jitter.
+    c = np.array([3.5, 2.5])
+    jit = np.array([0.3, -0.25])
+    ax.plot(*(c + jit), "o", ms=5, color="tab:purple", zorder=4)
+    ax.add_patch(
+        FancyArrowPatch(
+            c, c + jit, arrowstyle="-|>", mutation_scale=9, lw=1.5,
+            color="tab:purple", zorder=4,
+        )
+    )  # fmt: skip
+    ax.text(
+        w + 0.1,
+        1.95,
+        "jitter_px: this centre\nsees the unjittered\nimage at centre +\njitter_px",
+        fontsize=7.5,
+        color="tab:purple",
+        ha="left",
+        va="bottom",
+    )
+
+
+def camera_space_figure(path: Path) -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(11.5, 3.6))
+    _camera_panel(axes[0], "ssfx / OpenEXR camera space\n(viewer behind camera)", +1)
+    _camera_panel(axes[1], "Mitsuba camera space\n(viewer behind camera)", -1)
+    _pixel_panel(axes[2])
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata=PNG_META)
+    plt.close(fig)
+
+
+# -- a plot computed with ssfx ------------------------------------------------
+
+
+def _segments(points: np.ndarray, cam: Camera):
+    """Project polyline vertices; split where a vertex is behind the camera."""
+    xy, z = cam.project(jnp.asarray(points, jnp.float32))
+    xy, z = np.asarray(xy), np.asarray(z)
+    return np.where((z > cam.near)[..., None], xy, np.nan)
+
+
+def _ground_and_sphere_view_z(cam: Camera):
+    """View depth of the plane y = 0 and a sphere of radius 0.7 at (0, 0.7, 0)."""
+    rays = np.asarray(cam.view_rays(), np.float64)
+    origin = np.asarray(cam.origin, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(rays[..., 1] < 0, -origin[1] / rays[..., 1], np.inf)
+    oc = origin - np.array([0.0, 0.7, 0.0])
+    b = rays @ oc
+    disc = b * b - (oc @ oc - 0.7**2)
+    t_sphere = np.where(disc > 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+    t = np.minimum(t, np.where(t_sphere > 0, t_sphere, np.inf))
+    covered = np.isfinite(t)
+    position = origin + np.where(covered, t, 0.0)[..., None] * rays
+    view_z = np.asarray(cam.view_z_from_position(jnp.asarray(position, jnp.float32)))
+    return np.where(covered, view_z, 1.0), covered
+
+
+def projection_figure(path: Path) -> None:
+    w, h = 320, 200
+    cam = Camera.look_at(
+        (2.5, 2.0, 4.0), (0.0, 0.4, 0.0), (0.0, 1.0, 0.0),
+        fov_x_deg=60.0, width=w, height=h,
+    )  # fmt: skip
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.0))
+
+    # (a) A ground grid on y = 0 and a unit cube on it, through Camera.project.
+    ax = axes[0]
+    t = np.linspace(-3, 3, 61)
+    for k in np.arange(-3, 3.01, 0.5):
+        for line in (
+            np.stack([t, 0 * t, np.full_like(t, k)], -1),
+            np.stack([np.full_like(t, k), 0 * t, t], -1),
+        ):
+            xy = _segments(line, cam)
+            ax.plot(xy[:, 0], xy[:, 1], color="0.7", lw=0.8)
+    corners = np.array(
+        [[x, y, z] for x in (-0.5, 0.5) for y in (0.0, 1.0) for z in (-0.5, 0.5)]
+    )
+    for a in range(8):
+        for b in range(a + 1, 8):
+            if np.sum(corners[a] != corners[b]) == 1:
+                xy = _segments(np.linspace(corners[a], corners[b], 2), cam)
+                ax.plot(xy[:, 0], xy[:, 1], color="tab:blue", lw=1.6)
+    axes_world = {"+x world": (1, 0, 0), "+y world": (0, 1, 0), "+z world": (0, 0, 1)}
+    origin_xy = np.asarray(cam.project(jnp.zeros(3))[0])
+    for (name, d), color in zip(
+        axes_world.items(), ("tab:red", "tab:green", "tab:purple"), strict=True
+    ):
+        tip = np.asarray(cam.project(1.3 * jnp.asarray(d, jnp.float32))[0])
+        ax.annotate(
+            "", tip, origin_xy, arrowprops={"arrowstyle": "-|>", "color": color}
+        )
+        ax.text(*tip, name, color=color, fontsize=8)
+    ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=1.5, color="k"))
+    ax.set_xlim(-10, w + 10)
+    ax.set_ylim(h + 10, -10)
+    ax.set_aspect("equal")
+    ax.set_xlabel("pixel x (columns)")
+    ax.set_ylabel("pixel y (rows, downwards)")
+    ax.set_title(f"Camera.project: grid on y = 0 and a unit cube ({w}x{h} image)")
+
+    # (b) Motion vectors over a ground plane and a sphere, sideways camera move.
+    ax = axes[1]
+    cam_b = Camera.look_at(
+        (2.5, 1.2, 4.0), (0.0, 0.7, 0.0), (0.0, 1.0, 0.0),
+        fov_x_deg=60.0, width=w, height=h,
+    )  # fmt: skip
+    previous = Camera.look_at(
+        (2.5 - 0.3, 1.2, 4.0), (0.0 - 0.3, 0.7, 0.0), (0.0, 1.0, 0.0),
+        fov_x_deg=60.0, width=w, height=h,
+    )  # fmt: skip
+    view_z, covered = _ground_and_sphere_view_z(cam_b)
+    motion = np.asarray(
+        cam_b.motion_vectors(jnp.asarray(view_z, jnp.float32), previous)
+    )
+    centres = np.asarray(cam_b.pixel_centers())
+    step = 16
+    sl = (slice(step // 2, None, step), slice(step // 2, None, step))
+    m = covered[sl]
+    ax.imshow(
+        np.where(covered, 1.0 / view_z, np.nan)[::4, ::4],  # coarse: small PNG
+        extent=(0, w, h, 0),
+        cmap="Greys",
+        vmin=0.0,
+        vmax=1.2 / view_z[covered].min(),
+        interpolation="nearest",
+    )
+    speed = np.linalg.norm(motion, axis=-1)
+    q = ax.quiver(
+        centres[sl][..., 0][m], centres[sl][..., 1][m],
+        motion[sl][..., 0][m], motion[sl][..., 1][m], speed[sl][m],
+        angles="xy", scale_units="xy", scale=1.0, cmap="plasma", width=0.005,
+    )  # fmt: skip
+    fig.colorbar(q, ax=ax, label="|motion| (px)", shrink=0.8)
+    ax.text(
+        w / 2, 12, "sky: coverage 0, no motion vector", ha="center", fontsize=8,
+        color="0.3",
+    )  # fmt: skip
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_xlabel("pixel x")
+    ax.set_title(
+        "Camera.motion_vectors = prev_pixel - pixel\n"
+        "previous pose = this one - 0.3 in world x\n(arrows to scale)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata=PNG_META)
+    plt.close(fig)
+
+
+def main() -> None:
+    for name, draw in (
+        ("camera_space.png", camera_space_figure),
+        ("projection.png", projection_figure),
+    ):
+        path = HERE / name
+        draw(path)
+        size_kb = path.stat().st_size / 1024
+        assert size_kb < 200, f"{path} is {size_kb:.0f} KB, keep figures < 200 KB"
+        print(f"wrote {path} ({size_kb:.0f} KB)")
+
+
+if __name__ == "__main__":
+    main()

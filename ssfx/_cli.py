@@ -1,0 +1,318 @@
+"""The `ssfx` command line: list scenes, render frame folders, inspect EXRs.
+
+    ssfx scenes
+    ssfx render SCENE_OR_XML|all --out DIR [--res WxH] [--spp N] [--frames N]
+                [--seed N] [--passes N] [--force] [--variant NAME] [--no-previews]
+    ssfx info FILE.exr [--json]
+
+`render` needs Mitsuba (through `data_gen`, imported only by that command);
+`scenes` and `info` do not. Errors are one line on stderr and a non-zero exit
+status: 2 for bad arguments (unknown scene, bad resolution, missing file), 1
+for failures while working (unwritable output, conflicting frames, a damaged
+EXR), 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+_PROG = "ssfx"
+EXIT_USAGE = 2
+EXIT_FAILURE = 1
+
+
+class _UsageError(Exception):
+    """A bad argument: reported as one line with exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but errors raise instead of printing usage and exiting."""
+
+    def error(self, message):
+        raise _UsageError(message)
+
+
+def _error(command: str, message: str) -> None:
+    print(f"{_PROG} {command}: error: {message}", file=sys.stderr)
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """`"256x192"` -> `(256, 192)`; `_UsageError` for anything else."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text or "")
+    if not m:
+        raise _UsageError(
+            f"bad resolution {text!r}: expected WIDTHxHEIGHT, e.g. 256x192"
+        )
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise _UsageError(f"bad resolution {text!r}: width and height must be 1..16384")
+    return w, h
+
+
+def _positive(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be an integer, got {text!r}"
+            ) from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
+        return value
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"seed must be an integer, got {text!r}"
+        ) from None
+    if not 0 <= value < 2**31:
+        raise argparse.ArgumentTypeError(f"seed must be in [0, 2**31), got {value}")
+    return value
+
+
+def _build_parser() -> _Parser:
+    parser = _Parser(
+        prog=_PROG,
+        description="ssfx: data generation (Mitsuba) and EXR tools.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    sub.add_parser("scenes", help="list the built-in scenes")
+
+    render = sub.add_parser(
+        "render",
+        help="render G-buffers and path-traced references (needs Mitsuba)",
+        description="Render frame folders OUT/<scene>/frame_NNNN/ with gbuffer.exr, "
+        "ref_beauty.exr, meta.json and previews. Interrupted runs resume.",
+    )
+    render.add_argument(
+        "scene", metavar="SCENE_OR_XML", help="built-in name, 'all', or a .xml file"
+    )
+    render.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    render.add_argument(
+        "--res", metavar="WxH", help="resolution (default 256x192; XML: its film)"
+    )
+    render.add_argument(
+        "--spp", type=_positive("spp"), default=64, help="reference samples per pixel"
+    )
+    render.add_argument("--frames", type=_positive("frames"), help="number of frames")
+    render.add_argument("--seed", type=_seed, default=0, help="base seed")
+    render.add_argument(
+        "--passes",
+        type=_positive("passes"),
+        default=8,
+        help="independent passes (for stderr)",
+    )
+    render.add_argument(
+        "--force", action="store_true", help="re-render existing frames"
+    )
+    render.add_argument(
+        "--variant", help="Mitsuba variant (default: probe llvm_ad_rgb)"
+    )
+    render.add_argument(
+        "--no-previews", action="store_true", help="skip the PNG previews"
+    )
+    render.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    info = sub.add_parser(
+        "info", help="describe an EXR file (channels, ranges, camera)"
+    )
+    info.add_argument("file", metavar="FILE.exr")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return parser
+
+
+# -- commands ---------------------------------------------------------------------
+
+
+def _cmd_scenes(args) -> int:
+    from data_gen.scenes import list_scenes
+
+    scenes = list_scenes()
+    width = max(len(n) for n in scenes)
+    for name, description in scenes.items():
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
+def _check_out(out: str) -> Path:
+    path = Path(out).expanduser()
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        what = (
+            "is not a folder"
+            if probe == path
+            else f"has a parent {probe} that is not a folder"
+        )
+        raise OSError(f"output folder {path} {what}")
+    import os
+
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise OSError(f"output folder {path} is not writable ({probe})")
+    return path
+
+
+def _cmd_render(args) -> int:
+    import data_gen
+    from data_gen.scenes import SceneError, get_scene
+
+    resolution = parse_resolution(args.res) if args.res is not None else None
+    if args.scene == "all":
+        sources = list(data_gen.list_scenes())
+    else:
+        try:
+            get_scene(args.scene)  # cheap: no Mitsuba yet
+        except SceneError as e:
+            raise _UsageError(str(e)) from None
+        sources = [args.scene]
+    try:
+        out = _check_out(args.out)
+    except OSError as e:
+        _error("render", str(e))
+        return EXIT_FAILURE
+
+    failures = 0
+    for scene in sources:
+        try:
+            folders = data_gen.render_scene(
+                scene,
+                out,
+                resolution=resolution,
+                spp=args.spp,
+                frames=args.frames,
+                seed=args.seed,
+                force=args.force,
+                variant=args.variant,
+                passes=args.passes,
+                previews=not args.no_previews,
+                progress=not args.quiet,
+            )
+        except (SceneError, data_gen.FrameConflictError, OSError, ValueError) as e:
+            _error("render", str(e))
+            failures += 1
+            continue
+        print(f"{scene}: {len(folders)} frame(s) in {folders[0].parent}")
+    return EXIT_FAILURE if failures else 0
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def _cmd_info(args) -> int:
+    from ssfx.io import ExrError, exr_info
+
+    path = Path(args.file)
+    if not path.exists():
+        raise _UsageError(f"no such file: {args.file}")
+    if path.is_dir():
+        raise _UsageError(f"{args.file} is a folder, not an EXR file")
+    try:
+        info = exr_info(path)
+    except ExrError as e:
+        _error("info", str(e))
+        return EXIT_FAILURE
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    print(
+        f"{info['path']}: {info['width']}x{info['height']}, {info['parts']} part(s), "
+        f"compression {info['compression']}, "
+        f"format version {_fmt(info['format_version'])}, "
+        f"checksum {info['checksum']}"
+    )
+    print("channels:")
+    names = list(info["channels"])
+    width = max((len(n) for n in names), default=4)
+    for name in names:
+        c = info["channels"][name]
+        extra = ""
+        if c.get("nan") or c.get("inf"):
+            extra = f"  nan {c.get('nan', 0)} inf {c.get('inf', 0)}"
+        print(
+            f"  {name:<{width}}  {c.get('type', '?'):<5}  "
+            f"min {_fmt(c.get('min')):>11}  "
+            f"max {_fmt(c.get('max')):>11}  mean {_fmt(c.get('mean')):>11}{extra}"
+        )
+    cam = info.get("camera")
+    if cam:
+        print(
+            f"camera: {cam['width']}x{cam['height']}, "
+            f"fov_x {cam['fov_x_deg']:.4f} deg, "
+            f"near {_fmt(cam['near'])}, far {_fmt(cam['far'])}, "
+            f"jitter_px {[round(v, 6) for v in cam['jitter_px']]}"
+        )
+        print(
+            f"  origin {[round(v, 6) for v in cam['origin']]}, "
+            f"forward {[round(v, 6) for v in cam['forward']]} ({cam['source']})"
+        )
+    elif info.get("camera_error"):
+        print(f"camera: unreadable ({info['camera_error']})")
+    else:
+        print("camera: none")
+    skip = {
+        "channels",
+        "dataWindow",
+        "displayWindow",
+        "compression",
+        "worldToCamera",
+        "worldToNDC",
+        "ssfx.checksum",
+    }
+    attrs = {k: v for k, v in info["attributes"].items() if k not in skip}
+    if attrs:
+        print("attributes:")
+        for k, v in attrs.items():
+            print(f"  {k}: {v}")
+    return 0
+
+
+_COMMANDS = {"scenes": _cmd_scenes, "render": _cmd_render, "info": _cmd_info}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the `ssfx` command line; returns the exit status."""
+    parser = _build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if a in _COMMANDS), "?")
+    try:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # --help
+            return int(e.code or 0)
+        command = args.command or "?"
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return EXIT_USAGE
+        return _COMMANDS[args.command](args)
+    except _UsageError as e:
+        where = f"{_PROG} {command}" if command != "?" else _PROG
+        print(f"{where}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(
+            f"{_PROG}: interrupted (rerun the same command to resume)", file=sys.stderr
+        )
+        return 130
+    except BrokenPipeError:
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
