@@ -511,22 +511,29 @@ def _mirror(index: int):
         "bitmap": _sky_gradient([0.25, 0.45, 1.0], [1.4, 1.3, 1.2], [0.2, 0.18, 0.15]),
     }
     d["light"] = _area_light([0.5, 3.5, 1.0], [1.2, 1.2], 12.0)
-    d["floor"] = _floor(
-        6.0,
-        {"type": "conductor", "material": "none", "specular_reflectance": _rgb(0.85)},
-    )
+    # An infinite-looking mirror (a 30 m disk: precise hit positions) that
+    # reflects the sky beyond the objects.
+    d["floor"] = {
+        "type": "disk",
+        "to_world": T.rotate([1, 0, 0], -90) @ T.scale(30.0),
+        "bsdf": {
+            "type": "conductor",
+            "material": "none",
+            "specular_reflectance": _rgb(0.85),
+        },
+    }
     d["ball_gold"] = _sphere(
-        [-0.8, 0.4, -0.6],
-        0.4,
+        [-0.7, 0.35, 0.0],
+        0.35,
         {"type": "roughconductor", "material": "Au", "alpha": 0.08},
     )
     d["ball_rough"] = _sphere(
-        [0.45, 0.3, -1.2],
+        [0.6, 0.3, -0.6],
         0.3,
         {"type": "roughconductor", "material": "Cu", "alpha": 0.3},
     )
     d["box_plastic"] = _box(
-        [1.1, 0.35, -0.3],
+        [1.3, 0.35, 0.2],
         [0.5, 0.7, 0.5],
         {
             "type": "roughplastic",
@@ -536,24 +543,25 @@ def _mirror(index: int):
         30,
     )
     d["ball_plastic"] = _sphere(
-        [0.0, 0.22, 0.4],
-        0.22,
+        [-1.2, 0.2, 1.4],
+        0.2,
         {"type": "plastic", "diffuse_reflectance": _rgb([0.7, 0.1, 0.1])},
     )
-    # An occluding pillar close to the camera: reflections of what it hides.
-    d["pillar"] = _box([-0.25, 0.9, 1.3], [0.25, 1.8, 0.25], _diffuse(0.6), 10)
-    d["hidden_ball"] = _sphere([-0.3, 0.25, 0.7], 0.2, _diffuse([0.2, 0.3, 0.9]))
-    # Objects above the top of the frame, seen only in the floor.
+    # A column cut by the right edge of the frame: its reflection leaves the
+    # screen too.
+    d["column"] = _box([2.2, 0.6, 0.5], [0.3, 1.2, 0.3], _diffuse([0.8, 0.8, 0.3]))
+    # A floating block hides a ball from the camera, but the mirror sees under
+    # it: a reflection of something no pixel shows.
+    d["block"] = _box([0.0, 0.35, 1.2], [1.0, 0.3, 0.4], _diffuse(0.6))
+    d["hidden_ball"] = _sphere([0.0, 0.2, 0.4], 0.18, _diffuse([0.2, 0.3, 0.9]))
+    # Objects above the top of the frame (the camera pitches down 12 degrees,
+    # the frame top is ~16 degrees above the horizon at 4:3), seen only in
+    # the floor.
+    d["overhead_ball"] = _sphere([0.8, 2.2, -0.8], 0.25, _diffuse([0.2, 0.8, 0.8]))
     d["overhead_bar"] = _box(
-        [0.0, 2.6, -1.8], [3.0, 0.3, 0.3], _diffuse([0.9, 0.6, 0.1])
+        [0.0, 3.0, -2.8], [3.0, 0.3, 0.3], _diffuse([0.9, 0.5, 0.1])
     )
-    d["overhead_ball"] = _sphere([1.4, 2.3, -0.8], 0.35, _diffuse([0.2, 0.8, 0.8]))
-    d["back_wall"] = {
-        "type": "rectangle",
-        "to_world": T.translate([0, 1.0, -3.0]) @ T.scale([6.0, 1.0, 1.0]),
-        "bsdf": _checker(0.8, 0.15, 6),
-    }
-    cam = _camera([0.3, 1.5, 3.2], [0.0, 0.35, -0.6], 58)
+    cam = _camera([0.2, 0.7, 3.2], [0.0, -0.2, -1.0], 70)
     return d, cam, {}, {}
 
 
@@ -698,8 +706,8 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
         ),
         BuiltinScene(
             "mirror",
-            "mirror floor and glossy objects, reflections of objects above the frame "
-            "and behind an occluder: screen-space reflections",
+            "mirror floor and glossy objects; reflections of objects above the frame, "
+            "cut by its edge and hidden behind a block: screen-space reflections",
             _mirror,
         ),
         BuiltinScene(
