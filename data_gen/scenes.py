@@ -475,18 +475,20 @@ def _thin(index: int):
         "bsdf": _diffuse(0.35),
     }
     dark = _diffuse(0.04)
-    # Fence: vertical posts thinner than a pixel at the default resolutions.
+    # Fence: vertical posts 1 cm thick, about a pixel at 256 px wide (3 m away),
+    # 0.15 m apart (~3.5 px): thin features near the Nyquist rate.
     for i in range(21):
         x = -1.5 + 0.15 * i
-        d[f"post_{i:02d}"] = _cylinder([x, 0, 0], [x, 1.2, 0], 0.012, dark)
+        d[f"post_{i:02d}"] = _cylinder([x, 0, 0], [x, 1.2, 0], 0.005, dark)
     for j, y in enumerate((0.35, 1.0)):
-        d[f"rail_{j}"] = _cylinder([-1.6, y, 0.02], [1.6, y, 0.02], 0.01, dark)
-    # Wires at assorted small and large slopes behind the fence: stair-stepping.
+        d[f"rail_{j}"] = _cylinder([-1.6, y, 0.02], [1.6, y, 0.02], 0.004, dark)
+    # Wires (4 mm, ~0.4 px) at small and large slopes behind the fence:
+    # stair-stepping and broken lines.
     for k, (slope_deg, y0) in enumerate(((2, 1.35), (7, 1.55), (25, 0.6), (60, 0.9))):
         a = math.radians(slope_deg)
         dx, dy = 2.2 * math.cos(a), 2.2 * math.sin(a)
         d[f"wire_{k}"] = _cylinder(
-            [-dx, y0 - dy, -0.6], [dx, y0 + dy, -0.6], 0.004, _diffuse(0.02)
+            [-dx, y0 - dy, -0.6], [dx, y0 + dy, -0.6], 0.002, _diffuse(0.02)
         )
     # A plate seen almost edge-on and a fine grating of slats.
     d["plate"] = {
@@ -523,17 +525,17 @@ def _mirror(index: int):
         },
     }
     d["ball_gold"] = _sphere(
-        [-0.7, 0.35, 0.0],
+        [0.2, 0.35, -0.3],
         0.35,
         {"type": "roughconductor", "material": "Au", "alpha": 0.08},
     )
     d["ball_rough"] = _sphere(
-        [0.6, 0.3, -0.6],
+        [-0.6, 0.3, -1.2],
         0.3,
         {"type": "roughconductor", "material": "Cu", "alpha": 0.3},
     )
     d["box_plastic"] = _box(
-        [1.3, 0.35, 0.2],
+        [1.2, 0.35, 0.1],
         [0.5, 0.7, 0.5],
         {
             "type": "roughplastic",
@@ -543,17 +545,17 @@ def _mirror(index: int):
         30,
     )
     d["ball_plastic"] = _sphere(
-        [-1.2, 0.2, 1.4],
-        0.2,
+        [-0.3, 0.12, 2.0],
+        0.12,
         {"type": "plastic", "diffuse_reflectance": _rgb([0.7, 0.1, 0.1])},
     )
     # A column cut by the right edge of the frame: its reflection leaves the
     # screen too.
-    d["column"] = _box([2.2, 0.6, 0.5], [0.3, 1.2, 0.3], _diffuse([0.8, 0.8, 0.3]))
+    d["column"] = _box([3.35, 0.6, -1.5], [0.3, 1.2, 0.3], _diffuse([0.8, 0.8, 0.3]))
     # A floating block hides a ball from the camera, but the mirror sees under
     # it: a reflection of something no pixel shows.
-    d["block"] = _box([0.0, 0.35, 1.2], [1.0, 0.3, 0.4], _diffuse(0.6))
-    d["hidden_ball"] = _sphere([0.0, 0.2, 0.4], 0.18, _diffuse([0.2, 0.3, 0.9]))
+    d["block"] = _box([-0.49, 0.35, 1.4], [0.5, 0.3, 0.3], _diffuse(0.6))
+    d["hidden_ball"] = _sphere([-0.8, 0.16, 0.6], 0.15, _diffuse([0.2, 0.3, 0.9]))
     # Objects above the top of the frame (the camera pitches down 12 degrees,
     # the frame top is ~16 degrees above the horizon at 4:3), seen only in
     # the floor.
@@ -700,8 +702,8 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
         ),
         BuiltinScene(
             "thin",
-            "sub-pixel fence posts, rails and sloped wires, dark against a bright "
-            "sky: antialiasing",
+            "pixel-thin fence posts, rails, sub-pixel sloped wires and slats, dark "
+            "against a bright sky: antialiasing",
             _thin,
         ),
         BuiltinScene(

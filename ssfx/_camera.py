@@ -31,10 +31,16 @@ def _as_float(x) -> Array:
     return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.float32)
 
 
+def _rotate(m: Float[Array, "3 3"], v: Float[Array, "*s 3"]) -> Array:
+    # Three multiply-adds per output component. On XLA:CPU this beats
+    # `einsum("ij,...j->...i")` by 5-30x forward and 2x under grad at 512^2
+    # (benchmarks/bench_camera.py; einsum wins only for long tap axes).
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return jnp.stack([m[i, 0] * x + m[i, 1] * y + m[i, 2] * z for i in range(3)], -1)
+
+
 def _transform_points(m: Float[Array, "4 4"], p: Float[Array, "*s 3"]) -> Array:
-    # Unrolled affine transform: an einsum over a trailing axis of 3 is the fast
-    # form on CPU (a leading tap axis is not; see DESIGN.md).
-    return jnp.einsum("ij,...j->...i", m[:3, :3], p) + m[:3, 3]
+    return _rotate(m[:3, :3], p) + m[:3, 3]
 
 
 class Camera(eqx.Module):
@@ -208,9 +214,7 @@ class Camera(eqx.Module):
         self, d_world: Float[ArrayLike, "*s 3"]
     ) -> Float[Array, "*s 3"]:
         """Rotate world-space directions (normals included: the map is rigid)."""
-        return jnp.einsum(
-            "ij,...j->...i", self.world_to_camera[:3, :3], _as_float(d_world)
-        )
+        return _rotate(self.world_to_camera[:3, :3], _as_float(d_world))
 
     def view_to_pixel(self, p_view: Float[ArrayLike, "*s 3"]) -> Float[Array, "*s 2"]:
         """Perspective projection of view-space points to `pixel_xy`.
@@ -264,9 +268,12 @@ class Camera(eqx.Module):
     ) -> Float[Array, "*s"]:
         """View-space depth of world-space points."""
         position = _as_float(position)
+        row = self.world_to_camera[2]
         return (
-            jnp.einsum("j,...j->...", self.world_to_camera[2, :3], position)
-            + (self.world_to_camera[2, 3])
+            row[0] * position[..., 0]
+            + row[1] * position[..., 1]
+            + row[2] * position[..., 2]
+            + row[3]
         )
 
     def position_from_view_z(
@@ -285,7 +292,7 @@ class Camera(eqx.Module):
         """Unit world-space directions from the camera through each pixel centre."""
         ones = jnp.ones(self.shape, jnp.float32)
         d_view = safe_normalize(self.pixel_to_view(self.pixel_centers(), ones))
-        return jnp.einsum("ij,...j->...i", self.camera_to_world[:3, :3], d_view)
+        return _rotate(self.camera_to_world[:3, :3], d_view)
 
     def reproject(
         self, position: Float[ArrayLike, "*s 3"], previous: Camera

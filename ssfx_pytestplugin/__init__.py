@@ -13,6 +13,7 @@ import sys
 
 import pytest
 
+_PUSHED = pytest.StashKey[bool]()
 _items: list = []  # the test being run (a stack: pytester runs pytest inside a test)
 
 
@@ -45,6 +46,31 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         "folder (relative to rootdir) where ssfx_reference looks up reference names",
         default="tests/references",
     )
+
+
+_REFERENCES = "ssfx.testing._references"
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_sessionstart(session):
+    # Regenerators are registered when test modules are imported, into a registry
+    # of the process. A session started inside a test (pytester) gets its own,
+    # so that the outer session's registrations neither leak in nor get lost.
+    # At the top level ssfx.testing is not imported yet and there is nothing to do.
+    references = sys.modules.get(_REFERENCES)
+    if references is not None:
+        references.push_registry()
+        session.config.stash[_PUSHED] = True
+    return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_sessionfinish(session, exitstatus):
+    try:
+        return (yield)
+    finally:
+        if session.config.stash.get(_PUSHED, False):
+            sys.modules[_REFERENCES].pop_registry()
 
 
 @pytest.hookimpl(wrapper=True)

@@ -84,12 +84,13 @@ class Check:
     passed: bool
     detail: str = ""
 
-    def line(self) -> str:
+    def line(self, *, detail: bool = True) -> str:
+        """`FAIL  mean relative error = 0.07 > mean_tol = 0.05 (detail)`."""
         verdict = "ok  " if self.passed else "FAIL"
         shown = self.op if self.passed else {"<=": ">", ">=": "<"}[self.op]
         text = (f"{verdict}  {self.statistic} = {_fmt(self.value)} {shown} "
                 f"{self.tolerance_name} = {_fmt(self.tolerance)}")
-        return text + (f" ({self.detail})" if self.detail else "")
+        return text + (f" ({self.detail})" if self.detail and detail else "")
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,6 +152,10 @@ def _fmt(x: float) -> str:
     if isinstance(x, float) and not math.isfinite(x):
         return str(x)
     return f"{x:.4g}"
+
+
+def _n(count: int, what: str) -> str:
+    return f"{count} {what}" + ("" if count == 1 else "s")
 
 
 def _fmt_values(v: np.ndarray) -> str:
@@ -229,12 +234,12 @@ def _nonfinite_problems(name: str, a: np.ndarray, mask: np.ndarray) -> list[str]
     out = []
     nan = np.any(np.isnan(a), axis=-1) & mask
     if nan.any():
-        out.append(f"{name} has {int(nan.sum())} NaN pixels ({_pixels(nan)})")
+        out.append(f"{name} has {_n(int(nan.sum()), 'NaN pixel')} ({_pixels(nan)})")
     pos = np.any(np.isposinf(a), axis=-1) & mask
     neg = np.any(np.isneginf(a), axis=-1) & mask
     inf = pos | neg
     if inf.any():
-        out.append(f"{name} has {int(inf.sum())} inf pixels ({int(pos.sum())} +inf, "
+        out.append(f"{name} has {_n(int(inf.sum()), 'inf pixel')} ({int(pos.sum())} +inf, "
                    f"{int(neg.sum())} -inf; {_pixels(inf)})")
     return out
 
@@ -353,7 +358,7 @@ def compare_images(
         return fail([f"shape mismatch: actual {a_raw.shape} vs reference "
                      f"{r_raw.shape} (height, width[, channels])"])
     if a.shape[2] != r.shape[2]:
-        return fail([f"channel-count mismatch: actual has {a.shape[2]} channels "
+        return fail([f"channel-count mismatch: actual has {_n(a.shape[2], 'channel')} "
                      f"{a_raw.shape}, reference has {r.shape[2]} {r_raw.shape}"])
     problems += [p for p in (
         _dtype_problem("actual", a, "reference", r.dtype),
@@ -404,7 +409,7 @@ def compare_images(
         problems += _nonfinite_problems(label, s, m)
         negative = np.any(s < 0, axis=-1) & m
         if negative.any():
-            problems.append(f"{label} has {int(negative.sum())} negative pixels "
+            problems.append(f"{label} has {_n(int(negative.sum()), 'negative pixel')} "
                             f"({_pixels(negative)})")
         se[label] = s
     problems = _nonfinite_problems("actual", a, m) + _nonfinite_problems(
@@ -501,7 +506,7 @@ def compare_images(
         i, j = np.unravel_index(int(np.argmax(per_pixel)), per_pixel.shape)
         shown_err = _fmt_values(err[i, j]) if err.ndim == 3 else _fmt(float(err[i, j]))
         notes.append(f"worst pixel (row {i}, col {j}): actual {_fmt_values(a[i, j])}, "
-                     f"reference {_fmt_values(r[i, j])}, {shown_key} error {shown_err}")
+                     f"reference {_fmt_values(r[i, j])}, {shown.short} {shown_err}")
     n_sel = int(m.sum())
     coverage = (f"{n_sel} pixels" if mask is None else f"{n_sel} of {h * w} pixels "
                 "(mask)")

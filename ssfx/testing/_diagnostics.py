@@ -94,7 +94,7 @@ def _write_png(path: Path, comparison, mode: str | None) -> Path:
     top = float(finite.max()) if finite.size else 1.0
     if vmax <= 0.0:
         vmax = top if top > 0.0 else 1.0
-    clipped = top > vmax
+    clipped = top > vmax * (1.0 + 1e-6)
     cmap = matplotlib.colormaps["magma"].copy()
     cmap.set_bad("#808080")  # masked-out pixels
     im = axes[2].imshow(np.where(np.isfinite(error), error, np.nan), cmap=cmap,
@@ -110,7 +110,7 @@ def _write_png(path: Path, comparison, mode: str | None) -> Path:
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
-    failed = [c.line() for c in comparison.checks if not c.passed]
+    failed = [c.line(detail=False) for c in comparison.checks if not c.passed]
     headline = failed[0] if failed else (comparison.problems[0] if comparison.problems
                                          else "")
     fig.suptitle(f"{comparison.name}: {headline}", fontsize=10)

@@ -42,6 +42,7 @@ class MetricResult:
     - `error_map`: per-value (`h w c`) or per-pixel (`h w`) error, NaN where
       the mask excludes a pixel; larger is worse.
     - `label`: what `error_map` holds, for plots.
+    - `short`: a short name of the map's values, for messages.
     - `layers`: extra maps for the diagnostic error EXR (`name -> h w [c]`).
     - `notes`: lines for the failure message (clipping, worst pixel, ...).
     """
@@ -49,6 +50,7 @@ class MetricResult:
     stats: dict[str, float]
     error_map: np.ndarray
     label: str
+    short: str = "error"
     layers: dict[str, np.ndarray] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
 
@@ -109,6 +111,7 @@ def relative_error(actual, reference, mask, *, eps: float = DEFAULT_EPS) -> Metr
         stats={"mean": float(values.mean()), "max": float(values.max())},
         error_map=_with_nan_outside(err, mask),
         label=f"relative error |a - r| / max(|r|, {eps:g})",
+        short="relative error",
     )
 
 
@@ -120,6 +123,7 @@ def absolute_error(actual, reference, mask) -> MetricResult:
         stats={"mean": float(values.mean()), "max": float(values.max())},
         error_map=_with_nan_outside(err, mask),
         label="absolute error |a - r|",
+        short="absolute error",
     )
 
 
@@ -131,6 +135,7 @@ def squared_error(actual, reference, mask) -> MetricResult:
         stats={"mean": float(values.mean()), "max": float(values.max())},
         error_map=_with_nan_outside(err, mask),
         label="squared error (a - r)^2",
+        short="squared error",
     )
 
 
@@ -149,6 +154,7 @@ def psnr(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> M
         stats={"psnr": value, "mse": mse},
         error_map=_with_nan_outside(err, mask),
         label=f"squared error of tonemapped images ({tonemap_mode})",
+        short="tonemapped squared error",
     )
 
 
@@ -187,6 +193,7 @@ def ssim(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> M
         stats={"ssim": float(values.mean()), "min": float(values.min())},
         error_map=_with_nan_outside(1.0 - ssim_map, mask),
         label=f"1 - SSIM of tonemapped images ({tonemap_mode})",
+        short="1 - SSIM",
     )
 
 
@@ -232,6 +239,7 @@ def flip(actual, reference, mask, *, mode: str = "HDR") -> MetricResult:
         stats={"mean": float(values.mean()), "max": float(values.max())},
         error_map=_with_nan_outside(error, mask),
         label=f"FLIP error ({mode})",
+        short="FLIP error",
         notes=tuple(notes),
     )
 
@@ -301,5 +309,6 @@ def z_test(
         },
         error_map=abs_z,
         label=f"|z| (rejected above {z_critical:.2f})",
+        short="|z|",
         layers={"z": _with_nan_outside(z, mask), "rejected": rejected.astype(np.float32)},
     )

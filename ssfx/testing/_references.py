@@ -123,6 +123,19 @@ class Regenerator:
 
 
 _REGISTRY: dict[str, Regenerator] = {}
+_SAVED: list[dict[str, Regenerator]] = []
+
+
+def push_registry() -> None:
+    """Start an empty registry (a pytest session inside a test, via pytester);
+    `pop_registry` restores the outer one."""
+    _SAVED.append(dict(_REGISTRY))
+    _REGISTRY.clear()
+
+
+def pop_registry() -> None:
+    _REGISTRY.clear()
+    _REGISTRY.update(_SAVED.pop())
 
 
 def register_regenerator(path: PathLike, fn: Regenerate) -> Regenerate:
