@@ -17,7 +17,14 @@ What Mitsuba gives and what the G-buffer stores differ in three ways:
   face the viewer (`dot(n, view) >= 1e-4`).
 - Materials get stable ids 1..N in the order of the shapes sorted by
   `(id, class, bounding box)`, one id per distinct BSDF object (Mitsuba's
-  `shape_index` is not stable across llvm scenes).
+  `shape_index` is not stable across llvm scenes). Shapes inside shape groups
+  count (a ray that hits an instance reports the group's shape and BSDF);
+  a hit on a shape the table misses gets id N+1 ("unknown"), never 0 (sky).
+
+Precision: Mitsuba interpolates mesh hit positions from the vertices, so the
+error of `position` off its pixel ray grows with the vertex magnitude: a
+rectangle scaled to 400 m gives 3.6e-3 px reprojection error at 64 px wide;
+analytic shapes (disk, sphere) and meshes of a few metres stay near 1e-5 px.
 
 Roughness is a GGX-style alpha read through the BSDF: `alpha`, or
 `sqrt(alpha_u * alpha_v)`, or `roughness**2` (principled); BSDFs without one get

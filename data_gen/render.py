@@ -38,6 +38,14 @@ FORMAT_VERSION = 1
 
 DEFAULT_RESOLUTION = (256, 192)
 DEFAULT_SPP = 64
+OUTPUT_FILES = (
+    "gbuffer.exr",
+    "ref_beauty.exr",
+    "ref_dof.exr",
+    "preview_beauty.png",
+    "preview_normal.png",
+    "preview_depth.png",
+)
 MATCH_KEYS = ("format_version", "scene_hash", "resolution", "spp", "passes", "seed")
 
 
@@ -145,6 +153,48 @@ class _SceneCache:
         return self.scene
 
 
+def _render_dof(
+    scene, frame, folder, dof, resolution, spp, seed, passes, camera, attrs
+):
+    """The thin-lens reference of an unjittered frame (`ref_dof.exr`)."""
+    from ssfx.io import write_image
+
+    from .camera import make_sensor
+
+    unjittered = tuple(frame.jitter_px) == (0.0, 0.0)
+    if not unjittered or tuple(frame.camera.principal_point) != (0.0, 0.0):
+        return {
+            "file": None,
+            "skipped": "Mitsuba's thinlens takes no principal point offset "
+            "(jittered frame)",
+        }
+    thin = make_sensor(frame.camera, resolution, spp=spp, thin_lens=dof)
+    image, err = render_reference(
+        scene, thin, spp=spp, seed=seed, frame=frame.index, passes=passes, tag="dof"
+    )
+    write_image(
+        folder / "ref_dof.exr",
+        image,
+        camera=camera,
+        layers={} if err is None else {"stderr": err},
+        overwrite=True,
+        attributes={
+            **attrs,
+            "data_gen.reference": "dof",
+            "data_gen.apertureRadius": float(dof["aperture_radius"]),
+            "data_gen.focusDistance": float(dof["focus_distance"]),
+        },
+    )
+    return {
+        "file": "ref_dof.exr",
+        "aperture_radius": float(dof["aperture_radius"]),
+        "focus_distance": float(dof["focus_distance"]),
+        "lens": "thin lens: uniform disk aperture at the camera origin, focus "
+        "plane at view_z = focus_distance (pinhole camera otherwise)",
+        "stderr_layer": "stderr" if err is not None else None,
+    }
+
+
 def render_frame(
     source: SceneSource,
     frame: Frame,
@@ -173,6 +223,8 @@ def render_frame(
     meta_path = folder / "meta.json"
     if meta_path.exists():  # being replaced: never leave a stale "complete" mark
         meta_path.unlink()
+    for stale in OUTPUT_FILES:  # from an earlier render with other settings
+        (folder / stale).unlink(missing_ok=True)
 
     t = time.perf_counter()
     scene = scene if scene is not None else source.load(frame)
@@ -224,53 +276,14 @@ def render_frame(
 
     dof = frame.references.get("dof")
     if dof is not None:
-        if tuple(frame.jitter_px) == (0.0, 0.0) and frame.camera.principal_point == (
-            0,
-            0,
-        ):
-            t = time.perf_counter()
-            thin = make_sensor(frame.camera, resolution, spp=spp, thin_lens=dof)
-            image, err = render_reference(
-                scene,
-                thin,
-                spp=spp,
-                seed=seed,
-                frame=frame.index,
-                passes=passes,
-                tag="dof",
-            )
-            times["dof"] = time.perf_counter() - t
-            write_image(
-                folder / "ref_dof.exr",
-                image,
-                camera=camera,
-                layers={} if err is None else {"stderr": err},
-                overwrite=True,
-                attributes={
-                    **attrs,
-                    "data_gen.reference": "dof",
-                    "data_gen.apertureRadius": float(dof["aperture_radius"]),
-                    "data_gen.focusDistance": float(dof["focus_distance"]),
-                },
-            )
-            references["dof"] = {
-                "file": "ref_dof.exr",
-                "aperture_radius": float(dof["aperture_radius"]),
-                "focus_distance": float(dof["focus_distance"]),
-                "lens": "thin lens, uniform disk aperture at the camera origin, "
-                "focus plane view_z = focus_distance",
-                "stderr_layer": "stderr" if err is not None else None,
-            }
-        else:
-            references["dof"] = {
-                "file": None,
-                "skipped": "Mitsuba's thinlens takes no principal point offset "
-                "(jittered frame)",
-            }
+        t = time.perf_counter()
+        references["dof"] = _render_dof(
+            scene, frame, folder, dof, resolution, spp, seed, passes, camera, attrs
+        )
+        times["dof"] = time.perf_counter() - t
 
-    files = ["gbuffer.exr", "ref_beauty.exr"] + (
-        ["ref_dof.exr"] if "dof" in references and references["dof"].get("file") else []
-    )
+    files = [r["file"] for r in references.values() if r.get("file")]
+    files.insert(0, "gbuffer.exr")
     if previews:
         t = time.perf_counter()
         cov = np.asarray(gbuffer.coverage)
@@ -372,12 +385,12 @@ def render_scene(
     count = source.default_frames if frames is None else int(frames)
     if count < 1:
         raise ValueError(f"frames must be >= 1, got {frames!r}")
-    out = _check_out_dir(out_dir)
-    frame_specs = [source.frame(i) for i in range(count)]
+    frame_specs = [source.frame(i) for i in range(count)]  # loads an XML file
     if resolution is None:
-        resolution = getattr(source, "film_size", None) or DEFAULT_RESOLUTION
+        resolution = source.film_size or DEFAULT_RESOLUTION
     resolution = _check_resolution(resolution)
     passes = min(int(passes), int(spp))
+    out = _check_out_dir(out_dir)
 
     todo, conflicts, folders = [], [], []
     for frame in frame_specs:

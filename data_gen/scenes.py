@@ -4,19 +4,31 @@ A scene yields `Frame`s: a plain-data description (built-ins) or a loaded
 file (XML), a camera, the frame's TAA jitter and the extra references to render.
 Everything that decides a frame's pixels goes into its `content_hash`.
 
-Built-in scenes (each made to stress one family of effects):
+Built-in scenes (each made to stress one family of effects; the tests check
+that each does what it says):
 
-- `crease`: a room corner with boxes pushed into it, a sphere on the floor and
-  a staircase: contact creases and corners (ambient occlusion).
-- `thin`: fence posts, rails and wires thinner than a pixel, dark against a
-  bright sky: antialiasing.
-- `mirror`: a mirror floor with glossy objects; reflections of objects above the
-  frame and behind an occluding pillar (screen-space reflections).
-- `depth_range`: objects from 0.4 m to 300 m along a checkered plane, with a
-  thin-lens reference (depth of field).
-- `camera_path`: eight frames of an orbiting camera with a sphere moving
-  through the scene (temporal antialiasing).
-- `textured`: scikit-image's bundled photographs as albedo textures.
+- `crease`: a room corner with a box pushed into it, a tall box, a sphere on
+  the floor, a staircase and a slab leaning on the wall, lit by a uniform sky:
+  contact creases and concave corners (ambient occlusion).
+- `thin`: fence posts about a pixel thick at 256 px, 0.4 px wires at several
+  slopes, slats and an edge-on plate, dark against a bright sky: antialiasing.
+- `mirror`: a mirror floor under a gradient sky, glossy metal and plastic
+  objects; the floor reflects objects above the frame, a column cut by its edge
+  and a ball hidden behind a floating block (screen-space reflections).
+- `depth_range`: objects from 0.37 m to 300 m on a checkered ground, and a
+  thin-lens reference `ref_dof.exr` (depth of field).
+- `camera_path`: eight frames of an orbiting, jittered camera and a sphere
+  moving 0.12 m per frame (temporal antialiasing).
+- `textured`: scikit-image's bundled photographs (astronaut, coffee, chelsea,
+  brick, gravel, grass) as albedo textures.
+
+Every frame after the first is jittered by the Halton (2, 3) sequence, for TAA;
+`--frames N` on a static scene gives N jittered views of it.
+
+Mitsuba 3.9.1 merges equivalent plugins (identical BSDF dicts become one BSDF)
+and meshes sharing a BSDF into one mesh when it loads a scene (`optimize=True`),
+so `scene.shapes()` does not list the dict's entries one by one: merged meshes
+have no id. Material ids follow the BSDFs (see `data_gen.gbuffer`).
 """
 
 from __future__ import annotations

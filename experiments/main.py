@@ -175,7 +175,10 @@ def main(argv=None) -> int:
                 "position_from_view_z_max_rel": pos_rel,
             }
             if previous is not None:
-                warp, still, frac = _warp_error(beauty, *previous, gbuffer, camera)
+                prev_beauty, prev_camera = previous
+                warp, still, frac = _warp_error(
+                    beauty, prev_beauty, gbuffer, camera, prev_camera
+                )
                 row["warp_mae"] = float(warp)
                 row["no_warp_mae"] = float(still)
                 row["warp_valid_fraction"] = float(frac)

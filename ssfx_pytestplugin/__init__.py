@@ -86,8 +86,10 @@ def pytest_report_header(config):
     # Without importing ssfx: this runs in every pytest session of the environment.
     mode = "regenerate references" if config.getoption("ssfx_regenerate") else "compare"
     where = config.getoption("ssfx_diagnostics") or "<basetemp>/ssfx-diagnostics"
-    return [f"ssfx: {mode}; reference names in {config.getini('ssfx_reference_dir')}; "
-            f"diagnostics in {where}"]
+    return [
+        f"ssfx: {mode}; reference names in {config.getini('ssfx_reference_dir')}; "
+        f"diagnostics in {where}"
+    ]
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

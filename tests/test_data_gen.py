@@ -182,8 +182,15 @@ def test_mitsuba_position_aov_reprojects_onto_pixel_centres(variant, scene, case
     covered = np.asarray(gbuffer.coverage) > 0
     assert covered.sum() > 100
 
-    # Our pixel-centre rays are Mitsuba's AOV route, bit for bit.
-    np.testing.assert_array_equal(ref["position"], aovs["position"])
+    # Our pixel-centre rays are Mitsuba's AOV route: bit for bit on llvm, to
+    # the last bits on scalar (there the aov integrator's ray differentials
+    # round differently).
+    if variant.startswith("scalar"):
+        np.testing.assert_allclose(
+            ref["position"], aovs["position"], rtol=1e-5, atol=1e-6
+        )
+    else:
+        np.testing.assert_array_equal(ref["position"], aovs["position"])
     assert np.allclose(np.asarray(camera.jitter_px), jitter, atol=1e-6)
     assert np.isclose(float(camera.fov_x), np.deg2rad(spec.fov_x_deg), rtol=1e-6)
 
@@ -198,7 +205,7 @@ def test_mitsuba_position_aov_reprojects_onto_pixel_centres(variant, scene, case
 
     # view_z is camera depth of the position (not Mitsuba's `depth` AOV).
     np.testing.assert_allclose(
-        np.asarray(view_z)[covered], np.asarray(gbuffer.view_z)[covered], rtol=1e-6
+        np.asarray(view_z)[covered], np.asarray(gbuffer.view_z)[covered], rtol=1e-5
     )
     dist = np.linalg.norm(ref["position"] - np.asarray(camera.origin), axis=-1)
     assert np.all(ref["depth"][..., 0][covered] < dist[covered])
@@ -244,21 +251,95 @@ def test_roughness_albedo_and_material_ids(variant):
     by_shape = {s: m for m in aovs["materials"] for s in m["shapes"]}
     assert by_shape["floor"]["roughness"] == 0.0  # smooth conductor
     assert by_shape["ball_gold"]["roughness"] == "alpha"
-    assert by_shape["pillar"]["roughness"] == 1.0  # diffuse
+    assert by_shape["block"]["roughness"] == 1.0  # diffuse
     ids = np.asarray(gbuffer.material_id)
     rough = np.asarray(gbuffer.roughness)
     albedo = np.asarray(gbuffer.albedo)
     floor = ids == by_shape["floor"]["id"]
     gold = ids == by_shape["ball_gold"]["id"]
-    pillar = ids == by_shape["pillar"]["id"]
-    assert floor.any() and gold.any() and pillar.any()
+    block = ids == by_shape["block"]["id"]
+    assert floor.any() and gold.any() and block.any()
     assert np.all(rough[floor] == 0) and np.all(albedo[floor] == 0)
     assert np.allclose(rough[gold], 0.08) and np.all(albedo[gold] == 0)
-    assert np.all(rough[pillar] == 1) and np.allclose(albedo[pillar], 0.6)
+    assert np.all(rough[block] == 1) and np.allclose(albedo[block], 0.6)
     # Stable ids: the same scene loaded again (new objects) numbers alike.
     mi_scene2, sensor2, _ = data_gen.load_frame("mirror", 1, RES)
     _, _, aovs2 = data_gen.render_gbuffer(mi_scene2, sensor2)
     assert aovs2["materials"] == aovs["materials"]
+
+
+def _first_hits(mi_scene, origins: np.ndarray, directions: np.ndarray) -> set[str]:
+    """Names of the shapes that rays hit first ('' for a miss), any variant."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from data_gen.gbuffer import material_table
+
+    table = material_table(mi_scene)
+    if mi.variant().startswith("scalar"):
+        ptrs = [int(s.ptr) for s in table.shapes]
+        names = dict(zip(ptrs, table.shape_names, strict=True))
+        hits = set()
+        for o, d in zip(origins.tolist(), directions.tolist(), strict=True):
+            si = mi_scene.ray_intersect(mi.Ray3f(mi.Point3f(*o), mi.Vector3f(*d)))
+            hits.add(names.get(int(si.shape.ptr), "?") if si.is_valid() else "")
+        return hits
+    o, d = (np.ascontiguousarray(a.T, np.float32) for a in (origins, directions))
+    ray = mi.Ray3f(
+        mi.Point3f(*(mi.Float(c) for c in o)), mi.Vector3f(*(mi.Float(c) for c in d))
+    )
+    si = mi_scene.ray_intersect(ray)
+    index = dr.zeros(mi.UInt32, len(origins))
+    for k, shape in enumerate(table.shapes):
+        index = dr.select(
+            si.is_valid() & (si.shape == mi.ShapePtr(shape)), k + 1, index
+        )
+    names = ["", *table.shape_names]
+    return {names[i] for i in np.unique(np.asarray(index))}
+
+
+@pytest.mark.mitsuba
+def test_mirror_reflects_what_the_screen_does_not_show(variant):
+    res = (64, 48)
+    mi_scene, sensor, _ = data_gen.load_frame("mirror", 0, res)
+    gbuffer, camera, aovs = data_gen.render_gbuffer(mi_scene, sensor)
+    by_shape = {s: m for m in aovs["materials"] for s in m["shapes"]}
+    ids = np.asarray(gbuffer.material_id)
+    on_screen = {s for s, m in by_shape.items() if (ids == m["id"]).any()}
+    hidden = {"hidden_ball", "overhead_ball", "overhead_bar"}
+    assert not hidden & on_screen, "these must be invisible to the camera"
+    assert "column" in on_screen  # cut by the right edge of the frame
+    assert np.asarray(gbuffer.sky).mean() > 0.05
+    floor = ids == by_shape["floor"]["id"]
+    p = np.asarray(gbuffer.position)[floor].astype(np.float64)
+    n = np.asarray(gbuffer.normal)[floor].astype(np.float64)
+    d = p - np.asarray(camera.origin, np.float64)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    r = d - 2 * np.sum(d * n, axis=-1, keepdims=True) * n
+    seen = _first_hits(mi_scene, p + 1e-4 * n, r)
+    assert hidden <= seen, f"reflections miss {hidden - seen}"
+    assert "" in seen  # and some reflect the sky
+
+
+@pytest.mark.mitsuba
+def test_depth_range_and_thin_scenes_do_what_they_say(variant):
+    mi_scene, sensor, _ = data_gen.load_frame("depth_range", 0, (64, 48))
+    gbuffer, _, _ = data_gen.render_gbuffer(mi_scene, sensor)
+    z = np.asarray(gbuffer.view_z)[np.asarray(gbuffer.coverage) > 0]
+    assert z.min() < 0.5 and z.max() > 200, (z.min(), z.max())
+    # thin: at 256 px wide no post is wider than 2 px, and the wires are
+    # sub-pixel: four wires across the frame (~1000 px of length) would cover
+    # that many pixels if they were a pixel wide.
+    mi_scene, sensor, _ = data_gen.load_frame("thin", 0, (256, 192))
+    gbuffer, _, aovs = data_gen.render_gbuffer(mi_scene, sensor)
+    by_shape = {s: m for m in aovs["materials"] for s in m["shapes"]}
+    ids = np.asarray(gbuffer.material_id)
+    post = ids == by_shape["post_10"]["id"]
+    row = post[80]
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, row.astype(int), 0])))[::2]
+    assert len(runs) > 10 and runs.max() <= 2, runs
+    wires = ids == by_shape["wire_0"]["id"]
+    assert 50 < wires.sum() < 600
 
 
 @pytest.mark.mitsuba
@@ -337,6 +418,19 @@ def test_same_seed_same_bits_other_seed_other_noise(variant, tmp_path):
         assert x.tobytes() == y.tobytes() == z.tobytes(), field
     assert ia.tobytes() == ib.tobytes() and sa.tobytes() == sb.tobytes()
     assert ia.tobytes() != ic.tobytes()
+
+
+@pytest.mark.mitsuba
+def test_stderr_layer_predicts_the_difference_of_independent_renders(variant):
+    mi_scene, sensor, _ = data_gen.load_frame("crease", 0, (40, 30))
+    a, sa = data_gen.render_reference(mi_scene, sensor, spp=32, seed=1, passes=8)
+    b, sb = data_gen.render_reference(mi_scene, sensor, spp=32, seed=2, passes=8)
+    assert a.shape == sa.shape == (30, 40, 3)
+    ok = (sa > 0) & (sb > 0)
+    z = (a - b)[ok] / np.sqrt(sa**2 + sb**2)[ok]
+    # Median |z| of a standard normal is 0.674 (measured 0.68 on 64x48 crease,
+    # mirror and thin with 8 passes).
+    assert 0.55 < np.median(np.abs(z)) < 0.8, np.median(np.abs(z))
 
 
 @pytest.mark.mitsuba
@@ -560,4 +654,39 @@ def test_scalar_and_llvm_agree(variant):
     se = np.sqrt(np.sum(ss.mean(-1) ** 2) + np.sum(sl.mean(-1) ** 2)) / n
     diff = abs(float(is_.mean() - il.mean()))
     print(f"scalar vs llvm image mean: diff {diff:.4g}, standard error {se:.4g}")
+    assert diff < 5 * se
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", sorted(BUILTIN_SCENES))
+def test_scalar_and_llvm_agree_on_every_scene(variant, scene):
+    if variant != "llvm_ad_rgb":
+        pytest.skip("llvm_ad_rgb is not usable here")
+    res, spp = (24, 18), 64
+    results = {}
+    try:
+        for v in ("scalar_rgb", "llvm_ad_rgb"):
+            mi_scene, sensor, _ = data_gen.load_frame(scene, 0, res, variant=v)
+            gbuffer, _, _ = data_gen.render_gbuffer(mi_scene, sensor)
+            image, stderr = data_gen.render_reference(
+                mi_scene, sensor, spp=spp, seed=11, passes=8
+            )
+            results[v] = (gbuffer, image, stderr)
+    finally:
+        data_gen.set_variant(variant)
+    (gs, i_s, ss), (gl, il, sl) = results["scalar_rgb"], results["llvm_ad_rgb"]
+    np.testing.assert_array_equal(
+        np.asarray(gs.material_id), np.asarray(gl.material_id)
+    )
+    # Hits agree along the ray to float32 intersection precision (analytic
+    # cylinders differ most, ~5e-5 relative).
+    covered = np.asarray(gl.coverage) > 0
+    np.testing.assert_allclose(
+        np.asarray(gs.view_z)[covered], np.asarray(gl.view_z)[covered], rtol=2e-4
+    )
+    n = i_s.shape[0] * i_s.shape[1]
+    se = np.sqrt(np.sum(ss.mean(-1) ** 2) + np.sum(sl.mean(-1) ** 2)) / n
+    diff = abs(float(i_s.mean() - il.mean()))
+    print(f"{scene}: scalar vs llvm mean diff {diff:.4g}, standard error {se:.4g}")
     assert diff < 5 * se

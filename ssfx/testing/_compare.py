@@ -65,8 +65,9 @@ class ImageComparisonError(AssertionError):
       none could be written.
     """
 
-    def __init__(self, message: str, comparison: ImageComparison,
-                 diagnostics: dict[str, Path]):
+    def __init__(
+        self, message: str, comparison: ImageComparison, diagnostics: dict[str, Path]
+    ):
         super().__init__(message)
         self.comparison = comparison
         self.diagnostics = diagnostics
@@ -88,8 +89,10 @@ class Check:
         """`FAIL  mean relative error = 0.07 > mean_tol = 0.05 (detail)`."""
         verdict = "ok  " if self.passed else "FAIL"
         shown = self.op if self.passed else {"<=": ">", ">=": "<"}[self.op]
-        text = (f"{verdict}  {self.statistic} = {_fmt(self.value)} {shown} "
-                f"{self.tolerance_name} = {_fmt(self.tolerance)}")
+        text = (
+            f"{verdict}  {self.statistic} = {_fmt(self.value)} {shown} "
+            f"{self.tolerance_name} = {_fmt(self.tolerance)}"
+        )
         return text + (f" ({self.detail})" if self.detail and detail else "")
 
 
@@ -130,6 +133,12 @@ class ImageComparison:
     error_map: np.ndarray | None = None
     error_label: str = ""
     error_layers: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        checks = ", ".join(f"{c.statistic}={_fmt(c.value)}" for c in self.checks)
+        state = "passed" if self.passed else "failed"
+        what = "; ".join(self.problems) if self.problems else checks
+        return f"ImageComparison({self.name!r}, {self.metric}, {state}: {what})"
 
     def summary(self) -> str:
         """The report without diagnostics: what was compared and how it went."""
@@ -199,12 +208,17 @@ def _is_float(dtype: np.dtype) -> bool:
 
 
 def _shape_problem(name: str, a: np.ndarray) -> str | None:
-    if a.ndim in (2, 3) and a.shape[0] > 0 and a.shape[1] > 0 and (
-        a.ndim == 2 or a.shape[2] > 0
+    if (
+        a.ndim in (2, 3)
+        and a.shape[0] > 0
+        and a.shape[1] > 0
+        and (a.ndim == 2 or a.shape[2] > 0)
     ):
         return None
-    return (f"shape: {name} must be an image of shape (h, w) or (h, w, c), got "
-            f"shape {a.shape}")
+    return (
+        f"shape: {name} must be an image of shape (h, w) or (h, w, c), got "
+        f"shape {a.shape}"
+    )
 
 
 def _as_hwc(a: np.ndarray) -> np.ndarray:
@@ -213,19 +227,25 @@ def _as_hwc(a: np.ndarray) -> np.ndarray:
 
 def _dtype_problem(name: str, a: np.ndarray, other: str, other_dtype) -> str | None:
     if not _is_float(a.dtype):
-        return (f"dtype mismatch: {name} is {a.dtype}, {other} is {other_dtype}; "
-                "images must be floating point")
+        return (
+            f"dtype mismatch: {name} is {a.dtype}, {other} is {other_dtype}; "
+            "images must be floating point"
+        )
     if a.dtype.itemsize < 4:
-        return (f"dtype mismatch: {name} is {a.dtype}, {other} is {other_dtype}; "
-                "half precision keeps ~3 digits: convert with .astype(np.float32) "
-                "if that is intended")
+        return (
+            f"dtype mismatch: {name} is {a.dtype}, {other} is {other_dtype}; "
+            "half precision keeps ~3 digits: convert with .astype(np.float32) "
+            "if that is intended"
+        )
     return None
 
 
 def _pixels(where: np.ndarray) -> str:
     rows, cols = np.nonzero(where)
-    listed = ", ".join(f"(row {r}, col {c})" for r, c in
-                       zip(rows[:_MAX_LISTED], cols[:_MAX_LISTED], strict=True))
+    listed = ", ".join(
+        f"(row {r}, col {c})"
+        for r, c in zip(rows[:_MAX_LISTED], cols[:_MAX_LISTED], strict=True)
+    )
     more = ", ..." if rows.size > _MAX_LISTED else ""
     return f"first at {listed}{more}"
 
@@ -239,13 +259,16 @@ def _nonfinite_problems(name: str, a: np.ndarray, mask: np.ndarray) -> list[str]
     neg = np.any(np.isneginf(a), axis=-1) & mask
     inf = pos | neg
     if inf.any():
-        out.append(f"{name} has {_n(int(inf.sum()), 'inf pixel')} ({int(pos.sum())} +inf, "
-                   f"{int(neg.sum())} -inf; {_pixels(inf)})")
+        out.append(
+            f"{name} has {_n(int(inf.sum()), 'inf pixel')} ({int(pos.sum())} +inf, "
+            f"{int(neg.sum())} -inf; {_pixels(inf)})"
+        )
     return out
 
 
-def _check_real(name: str, value, *, low=None, high=None, low_open=False,
-                high_open=False) -> float | None:
+def _check_real(
+    name: str, value, *, low=None, high=None, low_open=False, high_open=False
+) -> float | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, Real):
@@ -259,7 +282,9 @@ def _check_real(name: str, value, *, low=None, high=None, low_open=False,
     if bad:
         lo = "" if low is None else ("(" if low_open else "[") + f"{low}"
         hi = "" if high is None else f"{high}" + (")" if high_open else "]")
-        raise ValueError(f"`{name}` must be in {lo or '(-inf'}, {hi or 'inf)'}, got {v}")
+        raise ValueError(
+            f"`{name}` must be in {lo or '(-inf'}, {hi or 'inf)'}, got {v}"
+        )
     return v
 
 
@@ -292,6 +317,8 @@ def compare_images(
     eps: Real = DEFAULT_EPS,
     stderr: ImageSource | Real | None = None,
     actual_stderr: ImageSource | Real | None = None,
+    stderr_dof: Real | None = None,
+    actual_stderr_dof: Real | None = None,
     z_level: Real = DEFAULT_Z_LEVEL,
     accept_fraction: Real = DEFAULT_ACCEPT_FRACTION,
     tonemap: str | None = "reinhard",
@@ -306,7 +333,9 @@ def compare_images(
     `TypeError`.
     """
     if metric not in METRICS:
-        raise ValueError(f"`metric` must be one of {', '.join(METRICS)}; got {metric!r}")
+        raise ValueError(
+            f"`metric` must be one of {', '.join(METRICS)}; got {metric!r}"
+        )
     given = {"mean_tol": mean_tol, "max_tol": max_tol, "min_value": min_value}
     accepted = {kw for kw, *_ in _TOLERANCES[metric]}
     wrong = [k for k, v in given.items() if v is not None and k not in accepted]
@@ -314,16 +343,26 @@ def compare_images(
         raise TypeError(
             f"metric {metric!r} takes {' and '.join(sorted(accepted))}, not "
             f"{', '.join(wrong)}"
-            + (" (PSNR and SSIM grow with similarity: give the smallest accepted "
-               "value as min_value)" if metric in ("psnr", "ssim") else "")
+            + (
+                " (PSNR and SSIM grow with similarity: give the smallest accepted "
+                "value as min_value)"
+                if metric in ("psnr", "ssim")
+                else ""
+            )
         )
     for k in accepted:
         _check_real(k, given[k], low=None if k == "min_value" else 0.0)
     eps = _check_real("eps", eps, low=0.0, low_open=True)
-    z_level = _check_real("z_level", z_level, low=0.0, high=1.0, low_open=True,
-                          high_open=True)
-    accept_fraction = _check_real("accept_fraction", accept_fraction, low=0.0,
-                                  high=1.0, low_open=True)
+    z_level = _check_real(
+        "z_level", z_level, low=0.0, high=1.0, low_open=True, high_open=True
+    )
+    accept_fraction = _check_real(
+        "accept_fraction", accept_fraction, low=0.0, high=1.0, low_open=True
+    )
+    stderr_dof = _check_real("stderr_dof", stderr_dof, low=0.0, low_open=True)
+    actual_stderr_dof = _check_real(
+        "actual_stderr_dof", actual_stderr_dof, low=0.0, low_open=True
+    )
     use_z = stderr is not None or actual_stderr is not None
     if not use_z and all(given[k] is None for k in accepted):
         raise ValueError(
@@ -332,38 +371,65 @@ def compare_images(
             "tolerances are chosen per test, there are no defaults"
         )
     if tonemap not in ("reinhard", "clip", None):
-        raise ValueError(f"`tonemap` must be 'reinhard', 'clip' or None, got {tonemap!r}")
+        raise ValueError(
+            f"`tonemap` must be 'reinhard', 'clip' or None, got {tonemap!r}"
+        )
     if metric == "flip" and flip_mode not in ("HDR", "LDR"):
         raise ValueError(f"`flip_mode` must be 'HDR' or 'LDR', got {flip_mode!r}")
-    name = _sanitize_name(name if name is not None else _default_name(actual, reference))
+    name = _sanitize_name(
+        name if name is not None else _default_name(actual, reference)
+    )
 
     sources = {}
     for label, src in (("actual", actual), ("reference", reference)):
-        if not isinstance(src, np.ndarray) and isinstance(src, str | os.PathLike | tuple):
+        if not isinstance(src, np.ndarray) and isinstance(
+            src, str | os.PathLike | tuple
+        ):
             sources[label] = _describe(src)
     a_raw = _load("actual", actual)
     r_raw = _load("reference", reference)
 
     def fail(problems, **kw) -> ImageComparison:
-        return ImageComparison(passed=False, name=name, metric=metric,
-                               description="", problems=tuple(problems),
-                               sources=sources, **kw)
+        return ImageComparison(
+            passed=False,
+            name=name,
+            metric=metric,
+            description="",
+            problems=tuple(problems),
+            sources=sources,
+            **kw,
+        )
 
-    problems = [p for p in (_shape_problem("actual", a_raw),
-                            _shape_problem("reference", r_raw)) if p]
+    problems = [
+        p
+        for p in (_shape_problem("actual", a_raw), _shape_problem("reference", r_raw))
+        if p
+    ]
     if problems:
         return fail(problems)
     a, r = _as_hwc(a_raw), _as_hwc(r_raw)
     if a.shape[:2] != r.shape[:2]:
-        return fail([f"shape mismatch: actual {a_raw.shape} vs reference "
-                     f"{r_raw.shape} (height, width[, channels])"])
+        return fail(
+            [
+                f"shape mismatch: actual {a_raw.shape} vs reference "
+                f"{r_raw.shape} (height, width[, channels])"
+            ]
+        )
     if a.shape[2] != r.shape[2]:
-        return fail([f"channel-count mismatch: actual has {_n(a.shape[2], 'channel')} "
-                     f"{a_raw.shape}, reference has {r.shape[2]} {r_raw.shape}"])
-    problems += [p for p in (
-        _dtype_problem("actual", a, "reference", r.dtype),
-        _dtype_problem("reference", r, "actual", a.dtype),
-    ) if p]
+        return fail(
+            [
+                f"channel-count mismatch: actual has {_n(a.shape[2], 'channel')} "
+                f"{a_raw.shape}, reference has {r.shape[2]} {r_raw.shape}"
+            ]
+        )
+    problems += [
+        p
+        for p in (
+            _dtype_problem("actual", a, "reference", r.dtype),
+            _dtype_problem("reference", r, "actual", a.dtype),
+        )
+        if p
+    ]
     if problems:
         return fail(problems)
     h, w, c = r.shape
@@ -373,13 +439,17 @@ def compare_images(
     else:
         m = _load("mask", mask)
         if m.dtype != np.bool_:
-            raise TypeError(f"`mask` must be a boolean array (True = compare), got "
-                            f"dtype {m.dtype}; e.g. `coverage > 0`")
+            raise TypeError(
+                f"`mask` must be a boolean array (True = compare), got "
+                f"dtype {m.dtype}; e.g. `coverage > 0`"
+            )
         if m.ndim == 3 and m.shape[2] == 1:
             m = m[..., 0]
         if m.shape != (h, w):
-            raise ValueError(f"`mask` must have shape {(h, w)} (height, width) like "
-                             f"the images, got {m.shape}")
+            raise ValueError(
+                f"`mask` must have shape {(h, w)} (height, width) like "
+                f"the images, got {m.shape}"
+            )
         if not m.any():
             raise ValueError("`mask` selects no pixel")
     a = a.astype(np.float64)
@@ -397,33 +467,47 @@ def compare_images(
                 sources[label] = _describe(src)
             s = _as_hwc(s_raw) if s_raw.ndim in (2, 3) else s_raw
             if s.ndim != 3 or s.shape[:2] != (h, w) or s.shape[2] not in (1, c):
-                problems.append(f"shape mismatch: {label} {s_raw.shape} vs reference "
-                                f"{r_raw.shape} (a standard error per pixel, or per "
-                                "value)")
+                problems.append(
+                    f"shape mismatch: {label} {s_raw.shape} vs reference "
+                    f"{r_raw.shape} (a standard error per pixel, or per "
+                    "value)"
+                )
                 continue
             if not _is_float(s.dtype):
-                problems.append(f"dtype mismatch: {label} is {s.dtype}; standard "
-                                "errors must be floating point")
+                problems.append(
+                    f"dtype mismatch: {label} is {s.dtype}; standard "
+                    "errors must be floating point"
+                )
                 continue
             s = np.broadcast_to(s.astype(np.float64), (h, w, c))
         problems += _nonfinite_problems(label, s, m)
         negative = np.any(s < 0, axis=-1) & m
         if negative.any():
-            problems.append(f"{label} has {_n(int(negative.sum()), 'negative pixel')} "
-                            f"({_pixels(negative)})")
+            problems.append(
+                f"{label} has {_n(int(negative.sum()), 'negative pixel')} "
+                f"({_pixels(negative)})"
+            )
         se[label] = s
-    problems = _nonfinite_problems("actual", a, m) + _nonfinite_problems(
-        "reference", r, m) + problems
+    problems = (
+        _nonfinite_problems("actual", a, m)
+        + _nonfinite_problems("reference", r, m)
+        + problems
+    )
     if problems:
         nonfinite = ~np.isfinite(a).all(-1) * 1.0 + ~np.isfinite(r).all(-1) * 2.0
-        return fail(problems, actual=a, reference=r, mask=m, stderr=se,
-                    error_map=np.where(m, nonfinite, np.nan),
-                    error_label="non-finite: 1 actual, 2 reference, 3 both")
+        return fail(
+            problems,
+            actual=a,
+            reference=r,
+            mask=m,
+            stderr=se,
+            error_map=np.where(m, nonfinite, np.nan),
+            error_label="non-finite: 1 actual, 2 reference, 3 both",
+        )
 
     # Outside the mask, both images take the reference's values (non-finite ones
     # zeroed), so that windowed metrics (SSIM, FLIP) see no difference there.
-    r_cmp = np.where(m[..., None], r, np.nan_to_num(r, nan=0.0, posinf=0.0,
-                                                    neginf=0.0))
+    r_cmp = np.where(m[..., None], r, np.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0))
     a_cmp = np.where(m[..., None], a, r_cmp)
     se_cmp = {k: np.where(m[..., None], v, 0.0) for k, v in se.items()}
 
@@ -468,28 +552,48 @@ def compare_images(
         descriptions = []
     if use_z:
         res = _metrics.z_test(
-            a_cmp, r_cmp, m,
+            a_cmp,
+            r_cmp,
+            m,
             stderr_reference=se_cmp.get("stderr"),
             stderr_actual=se_cmp.get("actual_stderr"),
-            z_level=z_level, accept_fraction=accept_fraction, eps=eps,
+            z_level=z_level,
+            accept_fraction=accept_fraction,
+            eps=eps,
+            dof_reference=stderr_dof if "stderr" in se else None,
+            dof_actual=actual_stderr_dof if "actual_stderr" in se else None,
         )
         results.append(("z", res))
         stats.update({f"z.{k}": v for k, v in res.stats.items()})
         s = res.stats
         which = " + ".join(
-            x for x, k in (("reference", "stderr"), ("actual", "actual_stderr"))
+            x
+            for x, k in (("reference", "stderr"), ("actual", "actual_stderr"))
             if k in se
+        )
+        threshold = (
+            f"Student t, >= {s['min_dof']:.3g} dof"
+            if math.isfinite(s["min_dof"])
+            else f"|z| > {s['z_critical']:.3g}"
         )
         detail = (
             f"{int(s['rejected_pixels'])} of {int(m.sum())} pixels rejected at Sidak "
-            f"level {s['sidak_level']:.3g} (|z| > {s['z_critical']:.3g}) for "
+            f"level {s['sidak_level']:.3g} ({threshold}) for "
             f"z_level={z_level:g}; min p = {s['min_p']:.3g}, mean z = "
-            f"{s['mean_z']:+.3g}"
+            f"{s['mean_z']:+.3g}, sum(z)/sqrt(n) = {s['global_z']:+.3g}"
         )
         fraction = s["accepted_fraction"]
-        checks.append(Check("accepted pixel fraction", fraction, ">=",
-                            accept_fraction, "accept_fraction",
-                            fraction >= accept_fraction, detail))
+        checks.append(
+            Check(
+                "accepted pixel fraction",
+                fraction,
+                ">=",
+                accept_fraction,
+                "accept_fraction",
+                fraction >= accept_fraction,
+                detail,
+            )
+        )
         if fraction < accept_fraction:
             failing.append("z")
         descriptions.append(f"z-test with the standard error of the {which}")
@@ -500,26 +604,41 @@ def compare_images(
     shown = dict(results)[shown_key]
     err = shown.error_map
     if not passed:
-        per_pixel = err if err.ndim == 2 else np.where(np.isnan(err), -np.inf,
-                                                       err).max(axis=-1)
+        per_pixel = (
+            err if err.ndim == 2 else np.where(np.isnan(err), -np.inf, err).max(axis=-1)
+        )
         per_pixel = np.where(m & ~np.isnan(per_pixel), per_pixel, -np.inf)
         i, j = np.unravel_index(int(np.argmax(per_pixel)), per_pixel.shape)
         shown_err = _fmt_values(err[i, j]) if err.ndim == 3 else _fmt(float(err[i, j]))
-        notes.append(f"worst pixel (row {i}, col {j}): actual {_fmt_values(a[i, j])}, "
-                     f"reference {_fmt_values(r[i, j])}, {shown.short} {shown_err}")
+        notes.append(
+            f"worst pixel (row {i}, col {j}): actual {_fmt_values(a[i, j])}, "
+            f"reference {_fmt_values(r[i, j])}, {shown.short} {shown_err}"
+        )
     n_sel = int(m.sum())
-    coverage = (f"{n_sel} pixels" if mask is None else f"{n_sel} of {h * w} pixels "
-                "(mask)")
+    coverage = (
+        f"{n_sel} pixels" if mask is None else f"{n_sel} of {h * w} pixels (mask)"
+    )
     description = f"{' and '.join(descriptions)} over {coverage} x {c} channels"
     layers = {k: v for _, res in results for k, v in res.layers.items()}
     for key, res in results:
         if key != shown_key:
             layers[key] = res.error_map
     return ImageComparison(
-        passed=passed, name=name, metric=metric, description=description,
-        checks=tuple(checks), stats=stats, notes=tuple(notes), sources=sources,
-        actual=a, reference=r, mask=m, stderr=se, error_map=err,
-        error_label=shown.label, error_layers=layers,
+        passed=passed,
+        name=name,
+        metric=metric,
+        description=description,
+        checks=tuple(checks),
+        stats=stats,
+        notes=tuple(notes),
+        sources=sources,
+        actual=a,
+        reference=r,
+        mask=m,
+        stderr=se,
+        error_map=err,
+        error_label=shown.label,
+        error_layers=layers,
     )
 
 
@@ -535,6 +654,8 @@ def assert_image_close(
     eps: Real = DEFAULT_EPS,
     stderr: ImageSource | Real | None = None,
     actual_stderr: ImageSource | Real | None = None,
+    stderr_dof: Real | None = None,
+    actual_stderr_dof: Real | None = None,
     z_level: Real = DEFAULT_Z_LEVEL,
     accept_fraction: Real = DEFAULT_ACCEPT_FRACTION,
     tonemap: str | None = "reinhard",
@@ -582,6 +703,11 @@ def assert_image_close(
       turns on the z-test below.
     - `actual_stderr`: the same for `actual` (a noisy effect, e.g. stochastic
       AO); either one is enough for the z-test.
+    - `stderr_dof`, `actual_stderr_dof`: degrees of freedom of those standard
+      errors when they are estimates (`passes - 1` for `data_gen`'s `stderr`
+      layers, `passes` is in `meta.json`); the p-values then come from
+      Student's t (Welch-Satterthwaite). `None`: exact, normal p-values (as in
+      Mitsuba, whose variances come from thousands of samples).
     - `z_level`: family-wise significance level of the z-test (0.01 as in
       Mitsuba); each value's two-sided p-value of
       `z = (a - r) / sqrt(se_a^2 + se_r^2)` is compared with the Sidak level
@@ -609,11 +735,24 @@ def assert_image_close(
     `ValueError`/`TypeError` for argument mistakes; `ssfx.io.ExrError` for an
     unreadable EXR.
     """
+    __tracebackhide__ = True  # pytest shows the caller's line, not this function
     comparison = compare_images(
-        actual, reference, metric=metric, mean_tol=mean_tol, max_tol=max_tol,
-        min_value=min_value, mask=mask, eps=eps, stderr=stderr,
-        actual_stderr=actual_stderr, z_level=z_level,
-        accept_fraction=accept_fraction, tonemap=tonemap, flip_mode=flip_mode,
+        actual,
+        reference,
+        metric=metric,
+        mean_tol=mean_tol,
+        max_tol=max_tol,
+        min_value=min_value,
+        mask=mask,
+        eps=eps,
+        stderr=stderr,
+        actual_stderr=actual_stderr,
+        stderr_dof=stderr_dof,
+        actual_stderr_dof=actual_stderr_dof,
+        z_level=z_level,
+        accept_fraction=accept_fraction,
+        tonemap=tonemap,
+        flip_mode=flip_mode,
         name=name,
     )
     if comparison.passed:
@@ -629,8 +768,9 @@ def assert_image_close(
             folder = default_diagnostics_dir()
         written = write_diagnostics(comparison, folder, tonemap=tonemap)
     except Exception as e:  # noqa: BLE001 (never hide the failure behind this)
-        message += f"\ndiagnostics could not be written to {folder}: " \
-                   f"{type(e).__name__}: {e}"
+        message += (
+            f"\ndiagnostics could not be written to {folder}: {type(e).__name__}: {e}"
+        )
     else:
         if written:
             message += "\n" + _describe_written(written)

@@ -26,7 +26,9 @@ import numpy as np
 from ._metrics import tonemap as _tonemap
 
 
-def _split(name: str | None, image: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _split(
+    name: str | None, image: np.ndarray
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """`image` as something `write_image` takes: (top level, extra layers)."""
     image = np.asarray(image, np.float32)
     if image.ndim == 2 or image.shape[-1] in (3, 4):
@@ -57,8 +59,10 @@ def _write_exr(path: Path, image: np.ndarray, layers: dict[str, np.ndarray]) -> 
 
 def _display(image: np.ndarray, mode: str | None) -> tuple[np.ndarray, str | None]:
     """An `imshow`-ready image in [0, 1] and its colormap (None for RGB)."""
-    shown = _tonemap(np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0),
-                     mode if mode is not None else "clip")
+    shown = _tonemap(
+        np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0),
+        mode=mode if mode is not None else "clip",
+    )
     c = shown.shape[-1]
     if c in (3, 4):
         return shown[..., :3], None
@@ -95,24 +99,37 @@ def _write_png(path: Path, comparison, mode: str | None) -> Path:
     if vmax <= 0.0:
         vmax = top if top > 0.0 else 1.0
     clipped = top > vmax * (1.0 + 1e-6)
-    cmap = matplotlib.colormaps["magma"].copy()
-    cmap.set_bad("#808080")  # masked-out pixels
-    im = axes[2].imshow(np.where(np.isfinite(error), error, np.nan), cmap=cmap,
-                        vmin=0.0, vmax=vmax, interpolation="nearest")
+    cmap = matplotlib.colormaps["magma"].with_extremes(bad="#808080")  # masked out
+    im = axes[2].imshow(
+        np.where(np.isfinite(error), error, np.nan),
+        cmap=cmap,
+        vmin=0.0,
+        vmax=vmax,
+        interpolation="nearest",
+    )
     label = comparison.error_label
     if comparison.error_map.ndim == 3 and comparison.error_map.shape[-1] > 1:
         label += ", max over channels"
     axes[2].set_title("error", fontsize=9)
-    bar = fig.colorbar(im, ax=axes[2], extend="max" if clipped else "neither",
-                       shrink=0.9)
-    bar.set_label(label + (f"\n(scale clipped at the 99th percentile; max {top:.3g})"
-                           if clipped else ""), fontsize=8)
+    bar = fig.colorbar(
+        im, ax=axes[2], extend="max" if clipped else "neither", shrink=0.9
+    )
+    bar.set_label(
+        label
+        + (
+            f"\n(scale clipped at the 99th percentile; max {top:.3g})"
+            if clipped
+            else ""
+        ),
+        fontsize=8,
+    )
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
     failed = [c.line(detail=False) for c in comparison.checks if not c.passed]
-    headline = failed[0] if failed else (comparison.problems[0] if comparison.problems
-                                         else "")
+    headline = (
+        failed[0] if failed else (comparison.problems[0] if comparison.problems else "")
+    )
     fig.suptitle(f"{comparison.name}: {headline}", fontsize=10)
     fig.savefig(path, dpi=100)
     return path
@@ -129,25 +146,35 @@ def _jsonable(x):
 
 
 def _summary(comparison) -> dict:
-    return _jsonable({
-        "name": comparison.name,
-        "passed": comparison.passed,
-        "metric": comparison.metric,
-        "description": comparison.description,
-        "problems": list(comparison.problems),
-        "checks": [
-            {"statistic": c.statistic, "value": c.value, "op": c.op,
-             "tolerance": c.tolerance, "tolerance_name": c.tolerance_name,
-             "passed": c.passed, "detail": c.detail}
-            for c in comparison.checks
-        ],
-        "stats": dict(comparison.stats),
-        "notes": list(comparison.notes),
-        "sources": dict(comparison.sources),
-    })
+    return _jsonable(
+        {
+            "name": comparison.name,
+            "passed": comparison.passed,
+            "metric": comparison.metric,
+            "description": comparison.description,
+            "problems": list(comparison.problems),
+            "checks": [
+                {
+                    "statistic": c.statistic,
+                    "value": c.value,
+                    "op": c.op,
+                    "tolerance": c.tolerance,
+                    "tolerance_name": c.tolerance_name,
+                    "passed": c.passed,
+                    "detail": c.detail,
+                }
+                for c in comparison.checks
+            ],
+            "stats": dict(comparison.stats),
+            "notes": list(comparison.notes),
+            "sources": dict(comparison.sources),
+        }
+    )
 
 
-def write_diagnostics(comparison, folder: Path, *, tonemap: str | None) -> dict[str, Path]:
+def write_diagnostics(
+    comparison, folder: Path, *, tonemap: str | None
+) -> dict[str, Path]:
     """Write the diagnostic files of a failed comparison into `folder`.
 
     **Returns:** kind (`"actual"`, `"reference"`, `"error"`, `"png"`, `"json"`)
@@ -161,19 +188,22 @@ def write_diagnostics(comparison, folder: Path, *, tonemap: str | None) -> dict[
     if comparison.actual is not None and comparison.reference is not None:
         se = comparison.stderr
         written["actual"] = _write_exr(
-            folder / f"{stem}_actual.exr", comparison.actual,
+            folder / f"{stem}_actual.exr",
+            comparison.actual,
             {"stderr": se["actual_stderr"]} if "actual_stderr" in se else {},
         )
         written["reference"] = _write_exr(
-            folder / f"{stem}_reference.exr", comparison.reference,
+            folder / f"{stem}_reference.exr",
+            comparison.reference,
             {"stderr": se["stderr"]} if "stderr" in se else {},
         )
         if comparison.error_map is not None:
             layers = dict(comparison.error_layers)
             if comparison.mask is not None and not comparison.mask.all():
                 layers["mask"] = comparison.mask.astype(np.float32)
-            written["error"] = _write_exr(folder / f"{stem}_error.exr",
-                                          comparison.error_map, layers)
+            written["error"] = _write_exr(
+                folder / f"{stem}_error.exr", comparison.error_map, layers
+            )
             written["png"] = _write_png(folder / f"{stem}.png", comparison, tonemap)
     path = folder / f"{stem}.json"
     path.write_text(json.dumps(_summary(comparison), indent=2) + "\n")

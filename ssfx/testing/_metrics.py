@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 #: The metrics `assert_image_close` knows, by `metric=` name.
 METRICS = ("relative", "absolute", "mse", "psnr", "ssim", "flip")
@@ -69,13 +70,16 @@ def _with_nan_outside(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """The sRGB transfer function (IEC 61966-2-1) on values in [0, 1]."""
     x = np.clip(linear, 0.0, 1.0)
-    return np.where(
-        x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055
-    )
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
-def tonemap(image, mode: str | None = "reinhard") -> np.ndarray:
+def tonemap(
+    image: Float[ArrayLike, "*shape"], *, mode: str | None = "reinhard"
+) -> Float[np.ndarray, "*shape"]:
     """Map linear radiance to display values in [0, 1] (float64).
+
+    What SSIM, PSNR and the diagnostic PNG see (`tonemap=` of
+    `assert_image_close`):
 
     - `"reinhard"`: `x / (1 + x)` (negative values clipped to 0), then sRGB
       encoding: every HDR value keeps a distinct display value.
@@ -98,7 +102,9 @@ def tonemap(image, mode: str | None = "reinhard") -> np.ndarray:
 # -- pointwise metrics ------------------------------------------------------------
 
 
-def relative_error(actual, reference, mask, *, eps: float = DEFAULT_EPS) -> MetricResult:
+def relative_error(
+    actual, reference, mask, *, eps: float = DEFAULT_EPS
+) -> MetricResult:
     """Mitsuba's relative error `|a - r| / max(|r|, eps)`, per value.
 
     `eps` floors the denominator so that dark pixels are judged by absolute
@@ -139,14 +145,16 @@ def squared_error(actual, reference, mask) -> MetricResult:
     )
 
 
-def psnr(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> MetricResult:
+def psnr(
+    actual, reference, mask, *, tonemap_mode: str | None = "reinhard"
+) -> MetricResult:
     """PSNR in dB of the tonemapped images, with a data range of 1.
 
     Equal to `skimage.metrics.peak_signal_noise_ratio(tr, ta, data_range=1)` on
     the tonemapped images `tr`, `ta` when every pixel is selected; `inf` for
     identical images.
     """
-    ta, tr = tonemap(actual, tonemap_mode), tonemap(reference, tonemap_mode)
+    ta, tr = tonemap(actual, mode=tonemap_mode), tonemap(reference, mode=tonemap_mode)
     err = np.square(ta - tr)
     mse = float(_masked(err, mask).mean())
     value = math.inf if mse == 0.0 else 10.0 * math.log10(1.0 / mse)
@@ -158,7 +166,9 @@ def psnr(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> M
     )
 
 
-def ssim(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> MetricResult:
+def ssim(
+    actual, reference, mask, *, tonemap_mode: str | None = "reinhard"
+) -> MetricResult:
     """Mean SSIM of the tonemapped images (scikit-image, 7x7 window, data range 1).
 
     With every pixel selected this equals
@@ -175,7 +185,7 @@ def ssim(actual, reference, mask, *, tonemap_mode: str | None = "reinhard") -> M
             f"SSIM needs images of at least {_SSIM_WIN}x{_SSIM_WIN} pixels (its "
             f"{_SSIM_WIN}x{_SSIM_WIN} window), got {h}x{w}: use another metric"
         )
-    ta, tr = tonemap(actual, tonemap_mode), tonemap(reference, tonemap_mode)
+    ta, tr = tonemap(actual, mode=tonemap_mode), tonemap(reference, mode=tonemap_mode)
     _, ssim_map = structural_similarity(
         ta, tr, data_range=1.0, channel_axis=-1, full=True
     )
@@ -226,8 +236,9 @@ def flip(actual, reference, mask, *, mode: str = "HDR") -> MetricResult:
     for name, img in (("actual", actual), ("reference", reference)):
         clipped = int(np.count_nonzero((img < 0) | (img > hi)))
         if clipped:
-            notes.append(f"FLIP {mode}: {clipped} values of the {name} clipped to "
-                         f"[0, {hi:g}]")
+            notes.append(
+                f"FLIP {mode}: {clipped} values of the {name} clipped to [0, {hi:g}]"
+            )
     a32 = np.ascontiguousarray(np.clip(actual, 0.0, hi), dtype=np.float32)
     r32 = np.ascontiguousarray(np.clip(reference, 0.0, hi), dtype=np.float32)
     error, _, _ = flip_evaluator.evaluate(
@@ -265,6 +276,8 @@ def z_test(
     z_level: float = DEFAULT_Z_LEVEL,
     accept_fraction: float = DEFAULT_ACCEPT_FRACTION,
     eps: float = DEFAULT_EPS,
+    dof_reference: float | None = None,
+    dof_actual: float | None = None,
 ) -> MetricResult:
     """Per-value two-sided z-test of `actual == reference` given standard errors.
 
@@ -274,14 +287,26 @@ def z_test(
     accepted with probability `1 - z_level`. A pixel is accepted when all its
     channels are; the test passes when at least `accept_fraction` of the
     selected pixels are accepted (as in Mitsuba's render tests).
-    """
-    from scipy.stats import norm
 
-    variance = np.zeros_like(reference)
-    if stderr_reference is not None:
-        variance = variance + np.square(stderr_reference)
-    if stderr_actual is not None:
-        variance = variance + np.square(stderr_actual)
+    When a standard error is itself estimated from few samples (`data_gen`'s
+    `stderr` layer comes from `passes` renders: `passes - 1` degrees of
+    freedom), `z` follows Student's t, not the normal distribution, and normal
+    p-values reject far too often in the tails that a Sidak level probes. With
+    `dof_reference`/`dof_actual` the p-values come from Student's t with the
+    Welch-Satterthwaite degrees of freedom of each value; `None` means exact
+    (infinite degrees of freedom).
+    """
+    from scipy.stats import norm, t
+
+    var_r = (
+        np.zeros_like(reference)
+        if stderr_reference is None
+        else np.square(stderr_reference)
+    )
+    var_a = (
+        np.zeros_like(reference) if stderr_actual is None else np.square(stderr_actual)
+    )
+    variance = var_r + var_a
     floor = _SE_FLOOR_REL * np.maximum(np.abs(reference), eps)
     se = np.maximum(np.sqrt(variance), floor)
     z = (actual - reference) / se
@@ -289,8 +314,19 @@ def z_test(
     n_tests = n_pixels * reference.shape[-1]
     level = sidak_level(z_level, n_tests)
     z_critical = float(norm.isf(level / 2.0))
-    # norm.sf keeps precision in the far tail where 1 - cdf would round to 0.
-    p = 2.0 * norm.sf(np.abs(z))
+    student = dof_reference is not None or dof_actual is not None
+    if student:
+        # Welch-Satterthwaite: nu = (v_a + v_r)^2 / (v_a^2 / nu_a + v_r^2 / nu_r).
+        inv = np.zeros_like(variance)
+        for var, dof in ((var_r, dof_reference), (var_a, dof_actual)):
+            if dof is not None:
+                inv = inv + np.square(var) / dof
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nu = np.where(inv > 0, np.square(variance) / inv, np.inf)
+        p = 2.0 * t.sf(np.abs(z), nu)
+    else:
+        # norm.sf keeps precision in the far tail where 1 - cdf would round to 0.
+        p = 2.0 * norm.sf(np.abs(z))
     accepted_values = p > level
     accepted_pixels = np.all(accepted_values, axis=-1) & mask
     fraction = float(np.count_nonzero(accepted_pixels)) / n_pixels
@@ -306,9 +342,20 @@ def z_test(
             "sidak_level": level,
             "z_critical": z_critical,
             "mean_z": float(z[mask].mean()),
+            # sum(z) / sqrt(n): N(0, 1) for an unbiased image (reported, not
+            # tested): a uniform bias far below the per-value threshold shows here.
+            "global_z": float(z[mask].sum() / math.sqrt(n_tests)),
+            "min_dof": float(nu[mask].min()) if student else math.inf,
         },
         error_map=abs_z,
-        label=f"|z| (rejected above {z_critical:.2f})",
+        label=(
+            "|z| (Student t p-values)"
+            if student
+            else f"|z| (rejected above {z_critical:.2f})"
+        ),
         short="|z|",
-        layers={"z": _with_nan_outside(z, mask), "rejected": rejected.astype(np.float32)},
+        layers={
+            "z": _with_nan_outside(z, mask),
+            "rejected": rejected.astype(np.float32),
+        },
     )

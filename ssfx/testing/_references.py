@@ -59,11 +59,15 @@ class ReferenceFrame:
         """The file of reference `name` (`ref_<name>.exr`); it must exist."""
         if name not in self.references:
             listed = ", ".join(self.references) or "none"
-            raise KeyError(f"{self.path}: no reference {name!r} (ref_{name}.exr); "
-                           f"references in the folder: {listed}")
+            raise KeyError(
+                f"{self.path}: no reference {name!r} (ref_{name}.exr); "
+                f"references in the folder: {listed}"
+            )
         return self.path / f"ref_{name}.exr"
 
-    def reference(self, name: str = "beauty", *, layer: str | None = None) -> np.ndarray:
+    def reference(
+        self, name: str = "beauty", *, layer: str | None = None
+    ) -> np.ndarray:
         """Reference `name` as a float32 array (`ssfx.io.read_image`)."""
         from ssfx.io import read_image
 
@@ -160,8 +164,10 @@ def register_regenerator(path: PathLike, fn: Regenerate) -> Regenerate:
     key = os.path.normpath(os.fspath(path))
     old = _REGISTRY.get(key)
     if old is not None and old.origin != _origin(fn):
-        raise ValueError(f"{key} already has a regenerator, {old.origin}; "
-                         f"cannot register {_origin(fn)} too")
+        raise ValueError(
+            f"{key} already has a regenerator, {old.origin}; "
+            f"cannot register {_origin(fn)} too"
+        )
     _REGISTRY[key] = Regenerator(key, fn)
     return fn
 
@@ -226,16 +232,19 @@ def run_regenerator(target: Path, regenerator: Regenerator) -> float:
     the old one untouched). Folders are swapped as a whole.
     """
     target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.regenerating-",
-                                    dir=target.parent))
+    staging = Path(
+        tempfile.mkdtemp(prefix=f".{target.name}.regenerating-", dir=target.parent)
+    )
     try:
         staged = staging / target.name
         start = time.perf_counter()
         try:
             regenerator.fn(staged)
         except Exception as e:
-            e.add_note(f"while regenerating {target} with {regenerator.origin} "
-                       "(the old reference is untouched)")
+            e.add_note(
+                f"while regenerating {target} with {regenerator.origin} "
+                "(the old reference is untouched)"
+            )
             raise
         seconds = time.perf_counter() - start
         if not staged.exists():
@@ -285,8 +294,15 @@ class References:
     its regenerator before it is read, and `check` skips its comparison.
     """
 
-    def __init__(self, *, rootdir: Path, reference_dir: Path, regenerate: bool,
-                 log: dict[Path, RegenerationRecord], nodeid: str):
+    def __init__(
+        self,
+        *,
+        rootdir: Path,
+        reference_dir: Path,
+        regenerate: bool,
+        log: dict[Path, RegenerationRecord],
+        nodeid: str,
+    ):
         self.rootdir = Path(rootdir)
         self.reference_dir = Path(reference_dir)
         self.regenerate = bool(regenerate)
@@ -301,8 +317,12 @@ class References:
 
     def path(self, path_or_name: PathLike, *, suffix: str = ".exr") -> Path:
         """Where a reference path or name points (absolute; may not exist)."""
-        if isinstance(path_or_name, str) and "/" not in path_or_name \
-                and os.sep not in path_or_name and not Path(path_or_name).suffix:
+        if (
+            isinstance(path_or_name, str)
+            and "/" not in path_or_name
+            and os.sep not in path_or_name
+            and not Path(path_or_name).suffix
+        ):
             return self.reference_dir / f"{path_or_name}{suffix}"
         p = Path(path_or_name)
         return p if p.is_absolute() else self.rootdir / p
@@ -324,8 +344,10 @@ class References:
         if found is not None:
             path, reg = found
             what = "it" if path == target.resolve() else f"{self._show(path)}"
-            message = (f"reference {shown} does not exist.\n{reg.origin} renders "
-                       f"{what}; regenerate it with:\n    {self._command()}")
+            message = (
+                f"reference {shown} does not exist.\n{reg.origin} renders "
+                f"{what}; regenerate it with:\n    {self._command()}"
+            )
         else:
             message = (
                 f"reference {shown} does not exist, and no regenerator is registered "
@@ -336,8 +358,9 @@ class References:
             )
         pytest.fail(message, pytrace=False)
 
-    def _ensure(self, path_or_name: PathLike, *, suffix: str = ".exr"
-                ) -> tuple[Path, RegenerationRecord | None]:
+    def _ensure(
+        self, path_or_name: PathLike, *, suffix: str = ".exr"
+    ) -> tuple[Path, RegenerationRecord | None]:
         """The reference's path; regenerated first in regenerate mode."""
         import pytest
 
@@ -352,7 +375,9 @@ class References:
                 f"--ssfx-regenerate: no regenerator is registered for "
                 f"{self._show(target)}; register one with "
                 f"@ssfx.testing.reference({self._show(target)!r}) (see "
-                "docs/reference_tests.md)", pytrace=False)
+                "docs/reference_tests.md)",
+                pytrace=False,
+            )
         path, reg = found
         record = self._log.get(path)
         if record is None:
@@ -363,9 +388,11 @@ class References:
             record = RegenerationRecord(path, reg.origin, seconds, self._nodeid)
             self._log[path] = record
         if not target.exists():
-            pytest.fail(f"--ssfx-regenerate: {reg.origin} regenerated "
-                        f"{self._show(path)}, which has no {self._show(target)}",
-                        pytrace=False)
+            pytest.fail(
+                f"--ssfx-regenerate: {reg.origin} regenerated "
+                f"{self._show(path)}, which has no {self._show(target)}",
+                pytrace=False,
+            )
         return target, record
 
     # -- loading --
@@ -391,8 +418,14 @@ class References:
 
     # -- comparing --
 
-    def check(self, actual, reference: PathLike | tuple[PathLike, str], *,
-              stderr_layer: str | None = None, **tolerances):
+    def check(
+        self,
+        actual,
+        reference: PathLike | tuple[PathLike, str],
+        *,
+        stderr_layer: str | None = None,
+        **tolerances,
+    ):
         """`assert_image_close(actual, reference, **tolerances)` on a reference file.
 
         **Arguments:**
@@ -410,23 +443,30 @@ class References:
 
         from ._compare import assert_image_close
 
+        __tracebackhide__ = True
         path, layer = reference if isinstance(reference, tuple) else (reference, None)
         target, record = self._ensure(path)
         if record is not None:
             if record.nodeid == self._nodeid:
-                how = (f"regenerated {self._show(record.path)} with {record.origin} in "
-                       f"{record.seconds:.2f} s")
+                how = (
+                    f"regenerated {self._show(record.path)} with {record.origin} in "
+                    f"{record.seconds:.2f} s"
+                )
             else:
-                how = (f"{self._show(record.path)} was regenerated earlier in this "
-                       f"session (by {record.nodeid})")
+                how = (
+                    f"{self._show(record.path)} was regenerated earlier in this "
+                    f"session (by {record.nodeid})"
+                )
             pytest.skip(f"{how}; comparison skipped (--ssfx-regenerate)")
         if stderr_layer is not None:
             if "stderr" in tolerances:
                 raise TypeError("give `stderr` or `stderr_layer`, not both")
             tolerances["stderr"] = (target, stderr_layer)
         source = target if layer is None else (target, layer)
-        tolerances.setdefault("name", target.stem if layer is None
-                              else f"{target.stem}_{layer}")
+        stem = target.stem
+        if stem.startswith("ref_"):  # a data_gen frame: frame_0001_ref_beauty
+            stem = f"{target.parent.name}_{stem}"
+        tolerances.setdefault("name", stem if layer is None else f"{stem}_{layer}")
         return assert_image_close(actual, source, **tolerances)
 
     # -- registering --

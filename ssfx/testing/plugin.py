@@ -30,7 +30,7 @@ from pathlib import Path
 import pytest
 
 from ._context import FALLBACK_DIR
-from ._references import RegenerationRecord, References
+from ._references import References, RegenerationRecord
 
 
 @dataclass
@@ -115,14 +115,23 @@ def terminal_summary(terminalreporter, config: pytest.Config) -> None:
     if st.regenerated:
         terminalreporter.section("ssfx: regenerated references")
         for rec in st.regenerated.values():
+            try:
+                shown = rec.path.relative_to(st.rootdir.resolve())
+            except ValueError:
+                shown = rec.path
             terminalreporter.write_line(
-                f"{rec.path}  ({rec.origin}, {rec.seconds:.2f} s, for {rec.nodeid})")
+                f"{shown}  ({rec.origin}, {rec.seconds:.2f} s, for {rec.nodeid})"
+            )
     failed = {
-        r.nodeid for r in terminalreporter.stats.get("failed", [])
+        r.nodeid
+        for r in terminalreporter.stats.get("failed", [])
         if getattr(r, "when", "call") == "call"
     }
-    folders = [f for nodeid, f in st.diagnostics_written.items()
-               if nodeid in failed and any(f.iterdir())]
+    folders = [
+        f
+        for nodeid, f in st.diagnostics_written.items()
+        if nodeid in failed and any(f.iterdir())
+    ]
     if folders:
         terminalreporter.section("ssfx: diagnostics of failed comparisons")
         for folder in folders:
