@@ -48,5 +48,6 @@ nav:
   - Conventions: conventions.md
   - G-buffer EXR format: gbuffer_format.md
   - Data generation: data_generation.md
+  - Reference tests: reference_tests.md
   - Dependencies: dependencies.md
   - Benchmarks: benchmarks.md
