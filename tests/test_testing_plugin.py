@@ -1,8 +1,8 @@
 """The ssfx pytest plugin, run on example test files through pytest's `pytester`.
 
-Inner runs are in-process (`runpytest`), except one subprocess run that loads the
-plugin from its entry point with `--jaxtyping-packages=ssfx,...` as this
-project's own test run does. The inner runs have no ini file, so the project's
+Inner runs are subprocesses (`runpytest_subprocess`): in-process inner sessions
+crash pytest-xdist workers. One of them loads the plugin from its entry point
+with `--jaxtyping-packages=ssfx,...` as this project's own test run does. The inner runs have no ini file, so the project's
 `addopts` do not apply to them.
 """
 
@@ -48,7 +48,9 @@ def _test_file(pytester, body, name="test_example"):
 
 
 def _run(pytester, *args):
-    return pytester.runpytest("-p", "no:cacheprovider", "-p", "no:xdist", *args)
+    # In a subprocess: in-process inner sessions kill pytest-xdist workers
+    # ("node down: Not properly terminated") when the suite runs with -n.
+    return pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:xdist", *args)
 
 
 CHECKS = """
