@@ -2,8 +2,8 @@
 
 Inner runs are subprocesses (`runpytest_subprocess`): in-process inner sessions
 crash pytest-xdist workers. One of them loads the plugin from its entry point
-with `--jaxtyping-packages=ssfx,...` as this project's own test run does. The inner runs have no ini file, so the project's
-`addopts` do not apply to them.
+with `--jaxtyping-packages=ssfx,...` as this project's own test run does. The
+inner runs have no ini file, so the project's `addopts` do not apply to them.
 """
 
 from __future__ import annotations
@@ -50,7 +50,9 @@ def _test_file(pytester, body, name="test_example"):
 def _run(pytester, *args):
     # In a subprocess: in-process inner sessions kill pytest-xdist workers
     # ("node down: Not properly terminated") when the suite runs with -n.
-    return pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:xdist", *args)
+    return pytester.runpytest_subprocess(
+        "-p", "no:cacheprovider", "-p", "no:xdist", *args
+    )
 
 
 CHECKS = """
