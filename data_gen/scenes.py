@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import qmc
 
 from .description import Image, Transform, canonical, content_hash, srgb_to_linear
 
@@ -111,16 +112,6 @@ class Frame:
         )
 
 
-def halton(index: int, base: int) -> float:
-    """The radical inverse of `index` in `base` (index 1 -> 1/base)."""
-    result, f = 0.0, 1.0
-    while index > 0:
-        f /= base
-        result += f * (index % base)
-        index //= base
-    return result
-
-
 def frame_jitter(index: int) -> tuple[float, float]:
     """TAA sub-pixel jitter of frame `index`, pixels, in [-0.5, 0.5).
 
@@ -129,7 +120,10 @@ def frame_jitter(index: int) -> tuple[float, float]:
     """
     if index == 0:
         return (0.0, 0.0)
-    return (halton(index, 2) - 0.5, halton(index, 3) - 0.5)
+    sequence = qmc.Halton(d=2, scramble=False)  # point 0 is (0, 0)
+    sequence.fast_forward(index)
+    x, y = sequence.random(1)[0]
+    return (float(x) - 0.5, float(y) - 0.5)
 
 
 # -- scene sources -----------------------------------------------------------------
