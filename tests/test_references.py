@@ -4,7 +4,7 @@
 path-traced beauty with a standard-error layer, meta.json). Regenerate them
 with
 
-    .venv/bin/python -m pytest tests/test_references.py --ssfx-regenerate -m "slow or not slow"
+    .venv/bin/python -m pytest tests/test_references.py --ssfx-regenerate
 
 which renders them through `data_gen` at the settings below.
 """
