@@ -102,24 +102,16 @@ def test_fresh_render_matches_committed_reference(scene, ssfx_reference, tmp_pat
     # Beauty: an independent render (other seed, 64 spp) must agree with the
     # reference within its noise: Mitsuba's per-pixel z-test, Student-t with
     # passes - 1 degrees of freedom for the pass-based standard errors.
-    beauty = fresh.reference("beauty")[..., :3]
-    beauty_se = fresh.reference("beauty", layer="stderr")
     ssfx_reference.check(
-        beauty,
+        fresh.reference("beauty")[..., :3],
         frame.path / "ref_beauty.exr",
         stderr_layer="stderr",
-        actual_stderr=beauty_se,
+        actual_stderr=fresh.reference("beauty", layer="stderr"),
         stderr_dof=PASSES - 1,
         actual_stderr_dof=PASSES - 1,
+        # The per-pixel test is blind to a small uniform bias (a 10% brighter
+        # render passes it at 64 spp); the summed z-score reaches ~6 for a 1%
+        # bias on these frames (measured) and is ~N(0, 1) when unbiased.
+        bias_z_tol=4.5,
         name=f"{scene}_beauty",
     )
-    # The per-pixel test is blind to a small uniform bias (a 10% brighter render
-    # passes it at 64 spp); the z-score of the summed difference is not: it
-    # reaches ~6 for a 1% bias on these frames (measured) and is ~N(0, 1) when
-    # unbiased. 4.5 per channel keeps false alarms near 1e-5.
-    reference = frame.reference("beauty")[..., :3]
-    reference_se = frame.reference("beauty", layer="stderr")
-    z_total = (beauty - reference).sum((0, 1)) / np.sqrt(
-        (beauty_se**2 + reference_se**2).sum((0, 1))
-    )
-    assert np.all(np.abs(z_total) < 4.5), f"mean bias z-scores per channel {z_total}"

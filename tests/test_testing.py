@@ -604,3 +604,20 @@ def test_public_api_conventions():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_bias_z_tol_catches_a_uniform_bias_the_per_pixel_test_misses():
+    rng = np.random.default_rng(7)
+    reference = np.full((32, 32, 3), 0.5, np.float32)
+    sigma = np.full_like(reference, 0.05)
+    noise = rng.standard_normal(reference.shape).astype(np.float32)
+    unbiased = reference + sigma * noise
+    biased = unbiased + 0.5 * sigma  # half a standard error everywhere
+    kw = dict(stderr=sigma, bias_z_tol=4.5)
+    assert ssfx.testing.compare_images(unbiased, reference, **kw).passed
+    # The per-pixel test alone accepts the biased image ...
+    assert ssfx.testing.compare_images(biased, reference, stderr=sigma).passed
+    # ... the bias statistic (about 0.5 * sqrt(1024) = 16 per channel) does not.
+    result = ssfx.testing.compare_images(biased, reference, **kw)
+    assert not result.passed
+    assert "uniform bias" in str(result)

@@ -321,6 +321,7 @@ def compare_images(
     actual_stderr_dof: Real | None = None,
     z_level: Real = DEFAULT_Z_LEVEL,
     accept_fraction: Real = DEFAULT_ACCEPT_FRACTION,
+    bias_z_tol: Real | None = None,
     tonemap: str | None = "reinhard",
     flip_mode: str = "HDR",
     name: str | None = None,
@@ -359,6 +360,7 @@ def compare_images(
     accept_fraction = _check_real(
         "accept_fraction", accept_fraction, low=0.0, high=1.0, low_open=True
     )
+    bias_z_tol = _check_real("bias_z_tol", bias_z_tol, low=0.0, low_open=True)
     stderr_dof = _check_real("stderr_dof", stderr_dof, low=0.0, low_open=True)
     actual_stderr_dof = _check_real(
         "actual_stderr_dof", actual_stderr_dof, low=0.0, low_open=True
@@ -596,6 +598,20 @@ def compare_images(
         )
         if fraction < accept_fraction:
             failing.append("z")
+        if bias_z_tol is not None:
+            ok = s["bias_z"] <= bias_z_tol
+            checks.append(
+                Check(
+                    "max over channels |sum(a - r)| / sqrt(sum(se^2)) (uniform bias)",
+                    s["bias_z"],
+                    "<=",
+                    float(bias_z_tol),
+                    "bias_z_tol",
+                    ok,
+                )
+            )
+            if not ok and "z" not in failing:
+                failing.append("z")
         descriptions.append(f"z-test with the standard error of the {which}")
 
     passed = all(ch.passed for ch in checks)
@@ -658,6 +674,7 @@ def assert_image_close(
     actual_stderr_dof: Real | None = None,
     z_level: Real = DEFAULT_Z_LEVEL,
     accept_fraction: Real = DEFAULT_ACCEPT_FRACTION,
+    bias_z_tol: Real | None = None,
     tonemap: str | None = "reinhard",
     flip_mode: str = "HDR",
     diagnostics_dir: PathLike | None = None,
@@ -714,6 +731,13 @@ def assert_image_close(
       `1 - (1 - z_level)^(1 / n)`, `n` = compared pixels x channels.
     - `accept_fraction`: the z-test passes when at least this fraction of the
       compared pixels has every channel accepted (0.9975 as in Mitsuba).
+    - `bias_z_tol`: with a z-test, also require, for every channel,
+      `|sum(a - r)| / sqrt(sum(se_a^2 + se_r^2)) <= bias_z_tol` over the
+      compared pixels. The per-pixel test cannot see a small uniform bias (a
+      render 10% too bright passes it at 64 spp); this statistic is ~N(0, 1)
+      when the image is unbiased and its pixel errors independent (independent
+      renders; not filtered effects, whose errors are correlated), and grows
+      with sqrt(n) under a bias. 4.5 keeps false alarms near 1e-5.
     - `tonemap`: display mapping for SSIM, PSNR and the PNG: `"reinhard"`
       (`x / (1 + x)` then sRGB), `"clip"` (clip to [0, 1] then sRGB) or `None`
       (data already in [0, 1]).
@@ -751,6 +775,7 @@ def assert_image_close(
         actual_stderr_dof=actual_stderr_dof,
         z_level=z_level,
         accept_fraction=accept_fraction,
+        bias_z_tol=bias_z_tol,
         tonemap=tonemap,
         flip_mode=flip_mode,
         name=name,

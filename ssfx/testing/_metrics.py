@@ -345,6 +345,16 @@ def z_test(
             # sum(z) / sqrt(n): N(0, 1) for an unbiased image (reported, not
             # tested): a uniform bias far below the per-value threshold shows here.
             "global_z": float(z[mask].sum() / math.sqrt(n_tests)),
+            # Per channel, the summed difference over its summed variance:
+            # ~N(0, 1) for an unbiased image with independent pixel errors. Unlike
+            # sum(z), a few values with tiny estimated standard errors cannot
+            # dominate it. The largest |.| over channels (tested by `bias_z_tol`).
+            "bias_z": float(
+                np.max(
+                    np.abs((actual - reference)[mask].sum(0))
+                    / np.sqrt(np.square(se)[mask].sum(0))
+                )
+            ),
             "min_dof": float(nu[mask].min()) if student else math.inf,
         },
         error_map=abs_z,
