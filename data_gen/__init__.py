@@ -7,7 +7,11 @@ Main entry points:
 
 - `list_scenes()`: the built-in procedural scenes and what each stresses.
 - `render_scene(scene, out_dir, ...)`: frame folders with `gbuffer.exr`,
-  `ref_beauty.exr`, `meta.json` and PNG previews (resumable).
+  `ref_beauty.exr`, `meta.json` and PNG previews (resumable); with
+  `refs=("beauty", "ao")` also `ref_ao.exr`, the ray-traced ambient visibility.
+- `render_ao(mi_scene, gbuffer, camera, radii=...)`: that ambient visibility
+  and its standard error at a G-buffer's points (no files); `read_ao(path)`
+  reads `ref_ao.exr` back without Mitsuba.
 - `render_gbuffer(scene, sensor)`: an `ssfx.GBuffer` and `ssfx.Camera` from a
   loaded Mitsuba scene and sensor (no files).
 - `load_frame(scene, index, resolution)`: a loaded scene, sensor and frame
@@ -16,6 +20,12 @@ Main entry points:
 
 from __future__ import annotations
 
+from .ao import (
+    read_ao as read_ao,
+    read_ao_settings as read_ao_settings,
+    render_ao as render_ao,
+    write_ao as write_ao,
+)
 from .beauty import render_reference as render_reference
 from .camera import (
     camera_from_sensor as camera_from_sensor,
@@ -32,6 +42,7 @@ from .render import (
     DEFAULT_RESOLUTION as DEFAULT_RESOLUTION,
     DEFAULT_SPP as DEFAULT_SPP,
     FORMAT_VERSION as FORMAT_VERSION,
+    REFS as REFS,
     FrameConflictError as FrameConflictError,
     read_meta as read_meta,
     render_frame as render_frame,

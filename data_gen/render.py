@@ -6,14 +6,19 @@ Layout::
         gbuffer.exr          ssfx.io G-buffer + camera (float32, box filter, 1 spp)
         ref_beauty.exr       path-traced RGB, layer `stderr` (standard error)
         ref_dof.exr          thin-lens reference (depth_range, unjittered frames)
+        ref_ao.exr           ray-traced ambient visibility (refs with "ao"): layers
+                             av_r<R>, stderr_r<R> per radius (data_gen.ao)
         meta.json            written last: its presence marks a complete frame
-        preview_beauty.png, preview_normal.png, preview_depth.png
+        preview_beauty.png, preview_normal.png, preview_depth.png, preview_ao.png
 
 Every file is written to a temporary name and renamed into place. A frame
 whose `meta.json` matches the request (scene hash, resolution, spp, passes,
-seed, format version) is skipped; one that does not is an error unless
-`force=True`. Same seed, same bits: renders use the box filter and seeds
-derived from `(seed, frame, pass)`.
+seed, format version, and for every requested reference its settings: the AO
+radii, falloff, spp and estimator version) is skipped; one that does not is an
+error unless `force=True`. A frame holding more references than requested
+matches (a beauty-only request skips a beauty + AO frame); a frame missing a
+requested reference does not. Same seed, same bits: renders use the box filter
+and seeds derived from `(seed, frame, pass)`.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from .beauty import DEFAULT_PASSES, render_reference
+from . import ao as _ao
+from .beauty import DEFAULT_PASSES, pass_seed, render_reference
 from .scenes import Frame, SceneSource, XmlScene, get_scene
 from .variant import set_variant
 
@@ -42,11 +48,17 @@ OUTPUT_FILES = (
     "gbuffer.exr",
     "ref_beauty.exr",
     "ref_dof.exr",
+    "ref_ao.exr",
     "preview_beauty.png",
     "preview_normal.png",
     "preview_depth.png",
+    "preview_ao.png",
 )
 MATCH_KEYS = ("format_version", "scene_hash", "resolution", "spp", "passes", "seed")
+REFS = ("beauty", "ao")
+"""The references `render_scene(refs=...)` can render. `beauty` (and the
+thin-lens `dof` of scenes that define one) always: it is the frame's
+path-traced image; `ao` adds `ref_ao.exr`."""
 
 
 class FrameConflictError(ValueError):
@@ -117,7 +129,37 @@ def read_meta(folder: str | os.PathLike) -> dict | None:
     return meta if isinstance(meta, dict) else None
 
 
-def _expected(frame: Frame, resolution, spp, passes, seed) -> dict:
+def check_refs(refs) -> tuple[str, ...]:
+    """Validate `refs` (names or `"beauty,ao"`) into `REFS` order.
+
+    **Raises:** `ValueError` for unknown names or when `beauty` is missing.
+    """
+    if isinstance(refs, str):
+        names = [r.strip() for r in refs.split(",")]
+    else:
+        try:
+            names = list(refs)
+        except TypeError:
+            raise ValueError(
+                f"refs must be reference names such as ('beauty', 'ao'), got {refs!r}"
+            ) from None
+    unknown = [r for r in names if r not in REFS]
+    if unknown:
+        raise ValueError(
+            f"unknown reference {unknown[0]!r}; references: {', '.join(REFS)} "
+            f"(e.g. refs=('beauty', 'ao') or --refs beauty,ao)"
+        )
+    if "beauty" not in names:
+        raise ValueError(
+            f"refs must include 'beauty' (every frame has its path-traced "
+            f"image), got {names}"
+        )
+    return tuple(r for r in REFS if r in names)
+
+
+def _expected(
+    frame: Frame, resolution, spp, passes, seed, refs=("beauty",), ao=None
+) -> dict:
     return {
         "format_version": FORMAT_VERSION,
         "scene_hash": frame.content_hash(resolution),
@@ -125,15 +167,28 @@ def _expected(frame: Frame, resolution, spp, passes, seed) -> dict:
         "spp": int(spp),
         "passes": int(passes),
         "seed": int(seed),
+        "refs": list(refs),
+        "ao": ao if "ao" in refs else None,
     }
 
 
 def _mismatch(meta: dict, expected: dict) -> list[str]:
-    return [
+    diff = [
         f"{k}: {meta.get(k)!r} on disk, {expected[k]!r} requested"
         for k in MATCH_KEYS
         if meta.get(k) != expected[k]
     ]
+    # Frames from before `refs` existed hold the beauty only.
+    on_disk = meta.get("refs", ["beauty"])
+    missing = [r for r in expected["refs"] if r not in on_disk]
+    if missing:
+        diff.append(
+            f"refs: {on_disk!r} on disk, {expected['refs']!r} requested "
+            f"(no {', '.join(missing)})"
+        )
+    elif "ao" in expected["refs"] and meta.get("ao") != expected["ao"]:
+        diff.append(f"ao: {meta.get('ao')!r} on disk, {expected['ao']!r} requested")
+    return diff
 
 
 class _SceneCache:
@@ -207,8 +262,13 @@ def render_frame(
     variant: str,
     scene=None,
     previews: bool = True,
+    refs: tuple[str, ...] = ("beauty",),
+    ao: dict | None = None,
 ) -> dict:
-    """Render one frame into `folder` (created); returns its `meta.json` dict."""
+    """Render one frame into `folder` (created); returns its `meta.json` dict.
+
+    `ao` is `data_gen.ao.settings(...)` when `refs` holds `"ao"`.
+    """
     import mitsuba as mi
 
     from ssfx.io import write_gbuffer, write_image
@@ -217,6 +277,11 @@ def render_frame(
     from .camera import make_sensor
     from .gbuffer import material_table, render_gbuffer
 
+    refs = check_refs(refs)
+    if "ao" in refs:
+        if ao is None:
+            raise ValueError("refs has 'ao' but no AO settings were given")
+        ao = _ao.settings(ao["radii"], ao["falloff"], ao["spp"])
     times: dict[str, float] = {}
     t_start = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
@@ -242,7 +307,22 @@ def render_frame(
     )
     times["beauty"] = time.perf_counter() - t
 
-    expected = _expected(frame, resolution, spp, passes, seed)
+    if "ao" in refs:
+        t = time.perf_counter()
+        # Frames get independent AO noise, like the beauty's passes.
+        ao_seed = pass_seed(seed, frame.index, 0, tag="ao")
+        ao_av, ao_stderr = _ao.render_ao(
+            scene,
+            gbuffer,
+            camera,
+            radii=ao["radii"],
+            falloff=ao["falloff"],
+            spp=ao["spp"],
+            seed=ao_seed,
+        )
+        times["ao"] = time.perf_counter() - t
+
+    expected = _expected(frame, resolution, spp, passes, seed, refs, ao)
     attrs = {
         "data_gen.scene": frame.scene,
         "data_gen.sceneHash": expected["scene_hash"],
@@ -272,6 +352,38 @@ def render_frame(
         "stderr_layer": "stderr" if stderr is not None else None,
         "mean_stderr": None if stderr is None else float(np.mean(stderr)),
     }
+    if "ao" in refs:
+        _ao.write_ao(
+            folder / "ref_ao.exr",
+            ao_av,
+            ao_stderr,
+            radii=ao["radii"],
+            falloff=ao["falloff"],
+            spp=ao["spp"],
+            seed=ao_seed,
+            camera=camera,
+            # data_gen.spp is the beauty's; the AO's is data_gen.aoSpp.
+            attributes={k: v for k, v in attrs.items() if k != "data_gen.spp"},
+            overwrite=True,
+        )
+        references["ao"] = {
+            "file": "ref_ao.exr",
+            "quantity": "ambient visibility AV = 1 - (1/pi) * integral of "
+            "O(w) W(t) cos(w, n) over the shading normal's hemisphere; "
+            "1 = unoccluded (see data_gen.ao)",
+            "radii": list(ao["radii"]),
+            "falloff": ao["falloff"],
+            "spp": int(ao["spp"]),
+            "seed": int(ao_seed),
+            "layers": {
+                _ao.format_radii([r]): dict(
+                    zip(("av", "stderr"), _ao.layer_names(r), strict=True)
+                )
+                for r in ao["radii"]
+            },
+            "mean_av": [float(v) for v in ao_av.mean(axis=(1, 2))],
+            "mean_stderr": [float(v) for v in ao_stderr.mean(axis=(1, 2))],
+        }
     times["write"] = time.perf_counter() - t
 
     dof = frame.references.get("dof")
@@ -297,6 +409,10 @@ def render_frame(
             preview.depth_image(np.asarray(gbuffer.view_z), cov),
         )
         files += ["preview_beauty.png", "preview_normal.png", "preview_depth.png"]
+        if "ao" in refs:  # the smallest radius, as the EXR's top level
+            gray = np.clip(ao_av[0], 0.0, 1.0)[..., None].repeat(3, axis=-1)
+            preview.write_png(folder / "preview_ao.png", gray)
+            files.append("preview_ao.png")
         times["previews"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t_start
 
@@ -352,6 +468,10 @@ def render_scene(
     passes: int = DEFAULT_PASSES,
     previews: bool = True,
     progress: bool = True,
+    refs: tuple[str, ...] | str = ("beauty",),
+    ao_radii=_ao.DEFAULT_RADII,
+    ao_falloff: str = _ao.DEFAULT_FALLOFF,
+    ao_spp: int = _ao.DEFAULT_SPP,
 ) -> list[Path]:
     """Render every frame of a scene into `out_dir/<scene>/frame_NNNN/`.
 
@@ -371,9 +491,19 @@ def render_scene(
     - `variant`: Mitsuba variant (default `choose_variant()`).
     - `passes`: independent passes per reference, for the `stderr` layer.
     - `previews`, `progress`: write PNG previews; show a tqdm bar.
+    - `refs`: the references to render: `("beauty",)` or `("beauty", "ao")`
+      (or `"beauty,ao"`). `"ao"` adds `ref_ao.exr`, ray-traced ambient
+      visibility at the G-buffer's points (`data_gen.ao`).
+    - `ao_radii`: AO radii in world units (positive; sorted ascending).
+    - `ao_falloff`: `"constant"`, `"linear"` or `"smooth"` (`data_gen.ao`).
+    - `ao_spp`: AO directions per pixel and radius (>= 2).
+
+    The `ao_*` settings are checked (and recorded) only when `refs` has `"ao"`.
 
     **Returns:** the frame folders, in order (skipped ones included).
     """
+    refs = check_refs(refs)
+    ao = _ao.settings(ao_radii, ao_falloff, ao_spp) if "ao" in refs else None
     variant = set_variant(variant)
     if not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**31:
         raise ValueError(f"seed must be an integer in [0, 2**31), got {seed!r}")
@@ -400,7 +530,9 @@ def render_scene(
         if meta is None:
             todo.append((frame, folder))
             continue
-        diff = _mismatch(meta, _expected(frame, resolution, spp, passes, seed))
+        diff = _mismatch(
+            meta, _expected(frame, resolution, spp, passes, seed, refs, ao)
+        )
         if force:
             todo.append((frame, folder))
         elif diff:
@@ -416,7 +548,8 @@ def render_scene(
     cache = _SceneCache(source)
     bar = tqdm(
         todo,
-        desc=f"{source.name} {resolution[0]}x{resolution[1]} {spp}spp",
+        desc=f"{source.name} {resolution[0]}x{resolution[1]} {spp}spp"
+        + (f" + AO {ao['spp']}spp" if ao else ""),
         unit="frame",
         disable=not progress or not todo,
         file=sys.stderr,
@@ -433,6 +566,8 @@ def render_scene(
             variant=variant,
             scene=cache.get(frame),
             previews=previews,
+            refs=refs,
+            ao=ao,
         )
         bar.set_postfix_str(
             f"frame {frame.index}: {meta['render_time_s']['total']:.1f} s"

@@ -3,6 +3,8 @@
     ssfx scenes
     ssfx render SCENE_OR_XML|all --out DIR [--res WxH] [--spp N] [--frames N]
                 [--seed N] [--passes N] [--force] [--variant NAME] [--no-previews]
+                [--refs beauty[,ao]] [--ao-radius R[,R...]]
+                [--ao-falloff constant|linear|smooth] [--ao-spp N]
     ssfx info FILE.exr [--json]
 
 `render` needs Mitsuba (through `data_gen`, imported only by that command);
@@ -80,6 +82,46 @@ def _seed(text: str) -> int:
     return value
 
 
+# Copies of data_gen.REFS and data_gen.ao.FALLOFFS (a test keeps them equal), so
+# that building the parser imports no data_gen (scipy, ...) for `info`/`scenes`.
+_REFS = ("beauty", "ao")
+_FALLOFFS = ("constant", "linear", "smooth")
+
+
+def _refs(text: str) -> tuple[str, ...]:
+    names = [r.strip() for r in text.split(",")]
+    unknown = [r for r in names if r not in _REFS]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown reference {unknown[0]!r}; references: {', '.join(_REFS)} "
+            "(comma-separated, e.g. beauty,ao)"
+        )
+    if "beauty" not in names:
+        raise argparse.ArgumentTypeError(
+            f"--refs must include beauty (every frame has its path-traced image), "
+            f"got {text!r}"
+        )
+    return tuple(r for r in _REFS if r in names)
+
+
+def _radii(text: str) -> tuple[float, ...]:
+    from data_gen.ao import check_radii  # no Mitsuba
+
+    try:
+        return check_radii(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _ao_spp(text: str) -> int:
+    value = _positive("ao-spp")(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(
+            f"ao-spp must be >= 2 (the standard error needs two samples), got {value}"
+        )
+    return value
+
+
 def _build_parser() -> _Parser:
     parser = _Parser(
         prog=_PROG,
@@ -123,6 +165,31 @@ def _build_parser() -> _Parser:
         "--no-previews", action="store_true", help="skip the PNG previews"
     )
     render.add_argument("--quiet", action="store_true", help="no progress bar")
+    render.add_argument(
+        "--refs",
+        type=_refs,
+        default=("beauty",),
+        metavar="beauty[,ao]",
+        help="references to render: beauty (default); ao adds ref_ao.exr, "
+        "ray-traced ambient visibility",
+    )
+    render.add_argument(
+        "--ao-radius",
+        type=_radii,
+        metavar="R[,R...]",
+        help="AO radii in world units (default 0.25,0.5,1.0; needs --refs ...,ao)",
+    )
+    render.add_argument(
+        "--ao-falloff",
+        choices=_FALLOFFS,
+        help="AO distance falloff (default constant; needs --refs ...,ao)",
+    )
+    render.add_argument(
+        "--ao-spp",
+        type=_ao_spp,
+        metavar="N",
+        help="AO directions per pixel and radius (default 256; needs --refs ...,ao)",
+    )
 
     info = sub.add_parser(
         "info", help="describe an EXR file (channels, ranges, camera)"
@@ -169,6 +236,24 @@ def _cmd_render(args) -> int:
     from data_gen.scenes import SceneError, get_scene
 
     resolution = parse_resolution(args.res) if args.res is not None else None
+    ao_given = [
+        f"--{name.replace('_', '-')}"
+        for name in ("ao_radius", "ao_falloff", "ao_spp")
+        if getattr(args, name) is not None
+    ]
+    if ao_given and "ao" not in args.refs:
+        raise _UsageError(
+            f"{', '.join(ao_given)} set but --refs has no ao (use --refs beauty,ao)"
+        )
+    ao_options = {}
+    if "ao" in args.refs:
+        from data_gen import ao as data_gen_ao
+
+        ao_options = {
+            "ao_radii": args.ao_radius or data_gen_ao.DEFAULT_RADII,
+            "ao_falloff": args.ao_falloff or data_gen_ao.DEFAULT_FALLOFF,
+            "ao_spp": args.ao_spp or data_gen_ao.DEFAULT_SPP,
+        }
     if args.scene == "all":
         sources = list(data_gen.list_scenes())
     else:
@@ -198,6 +283,8 @@ def _cmd_render(args) -> int:
                 passes=args.passes,
                 previews=not args.no_previews,
                 progress=not args.quiet,
+                refs=args.refs,
+                **ao_options,
             )
         except (SceneError, data_gen.FrameConflictError, OSError, ValueError) as e:
             _error("render", str(e))
