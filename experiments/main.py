@@ -12,7 +12,11 @@
    one with motion vectors derived from depth and the two cameras (the
    reprojection TAA is built on) and measures how much closer it gets than
    taking the previous frame as it is.
-4. Writes `report.md`, `summary.json` and `contact_sheet.png` under `--out` and
+4. Runs the screen-space AO effects (`ssfx.ao`: SSAO, HBAO, GTAO) at their
+   default parameters on every scene's first frame and scores them against the
+   ray-traced ambient visibility rendered with the same definition (MSE and
+   SSIM over surface pixels, per reference radius); writes an image per scene.
+5. Writes `report.md`, `summary.json` and `contact_sheet.png` under `--out` and
    prints where they are.
 
 Effects and fitting plug into this job as they land (see the issues).
@@ -28,12 +32,16 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import ssfx
 import ssfx.io
 
 DEFAULT_RESOLUTION = (128, 96)
 DEFAULT_SPP = 64
+AO_RADII = (0.25, 0.5, 1.0)
+AO_SPP = 256
+AO_METHODS = ("ssao", "hbao", "gtao")
 
 
 def _parse_args(argv):
@@ -53,6 +61,9 @@ def _parse_args(argv):
         "--scenes", default="all", help="comma-separated built-ins, or all"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--force", action="store_true", help="re-render frames made with other settings"
+    )
     return parser.parse_args(argv)
 
 
@@ -116,10 +127,134 @@ def _contact_sheet(frame_dirs: list[Path], path: Path) -> None:
     tmp.replace(path)
 
 
+def _ao_effects():
+    from ssfx import ao
+
+    return {
+        "ssao": (ao.ssao, ao.SSAOParams),
+        "hbao": (ao.hbao, ao.HBAOParams),
+        "gtao": (ao.gtao, ao.GTAOParams),
+    }
+
+
+def _evaluate_ao(frames: list[Path], out: Path) -> list[dict]:
+    """Each AO method at default parameters vs the ray-traced AV, per radius."""
+    from skimage.metrics import structural_similarity
+
+    from data_gen.ao import read_ao
+
+    out.mkdir(parents=True, exist_ok=True)
+    effects = _ao_effects()
+    jitted = {
+        m: jax.jit(lambda g, c, p, f=fn: f(g, c, p)) for m, (fn, _) in effects.items()
+    }
+    rows = []
+    for frame in frames:
+        gbuffer, camera = ssfx.io.read_gbuffer(frame / "gbuffer.exr")
+        covered = np.asarray(~gbuffer.sky)
+        references = read_ao(frame / "ref_ao.exr")
+        maps = {}
+        for radius, (reference, _) in references.items():
+            for method, (_, params_cls) in effects.items():
+                started = time.perf_counter()
+                av = np.asarray(
+                    jitted[method](gbuffer, camera, params_cls(radius=radius))
+                )
+                seconds = time.perf_counter() - started
+                err = (av - reference)[covered]
+                ssim = structural_similarity(
+                    np.where(covered, av, 1.0),
+                    np.where(covered, reference, 1.0),
+                    data_range=1.0,
+                )
+                rows.append(
+                    {
+                        "scene": frame.parent.name,
+                        "radius": radius,
+                        "method": method,
+                        "mse": float(np.mean(err**2)) if err.size else 0.0,
+                        "bias": float(np.mean(err)) if err.size else 0.0,
+                        "ssim": float(ssim),
+                        "seconds": seconds,
+                    }
+                )
+                maps[(radius, method)] = av
+        _ao_figure(
+            frame.parent.name, references, maps, out / f"{frame.parent.name}.png"
+        )
+    return rows
+
+
+def _ao_figure(scene: str, references: dict, maps: dict, path: Path) -> None:
+    """Rows: radii. Columns: reference, each method, each method's signed error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    radii = list(references)
+    cols = 1 + 2 * len(AO_METHODS)
+    fig, axes = plt.subplots(
+        len(radii),
+        cols,
+        figsize=(1.7 * cols + 0.8, 1.45 * len(radii) + 0.4),
+        squeeze=False,
+        layout="constrained",
+    )
+    for row, radius in zip(axes, radii, strict=True):
+        reference = references[radius][0]
+        row[0].imshow(reference, cmap="gray", vmin=0, vmax=1)
+        row[0].set_ylabel(f"R = {radius:g}", fontsize=8)
+        for k, method in enumerate(AO_METHODS):
+            av = maps[(radius, method)]
+            row[1 + k].imshow(av, cmap="gray", vmin=0, vmax=1)
+            err = row[1 + len(AO_METHODS) + k].imshow(
+                av - reference, cmap="coolwarm", vmin=-0.5, vmax=0.5
+            )
+    titles = ("ray traced", *AO_METHODS, *(f"{m} - ref" for m in AO_METHODS))
+    for ax, title in zip(axes[0], titles, strict=True):
+        ax.set_title(title, fontsize=8)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(err, ax=axes, shrink=0.7, label="effect - reference")
+    fig.suptitle(f"{scene}: ambient visibility at default parameters", fontsize=9)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+def _render(names, scene_root: Path, resolution, args) -> dict[str, list[Path]]:
+    import data_gen
+
+    frames_by_scene: dict[str, list[Path]] = {}
+    for name in names:
+        print(
+            f"[ssfx demo] rendering {name} at {resolution[0]}x{resolution[1]}, "
+            f"{args.spp} spp, AO radii {AO_RADII} at {AO_SPP} spp"
+        )
+        frames_by_scene[name] = [
+            Path(p)
+            for p in data_gen.render_scene(
+                name,
+                scene_root,
+                resolution=resolution,
+                spp=args.spp,
+                seed=args.seed,
+                refs=("beauty", "ao"),
+                ao_radii=AO_RADII,
+                ao_spp=AO_SPP,
+                force=args.force,
+            )
+        ]
+    return frames_by_scene
 
 
 def main(argv=None) -> int:
@@ -139,19 +274,12 @@ def main(argv=None) -> int:
     scene_root = out / "scenes"
 
     started = time.perf_counter()
-    frames_by_scene: dict[str, list[Path]] = {}
-    for name in names:
-        print(f"[ssfx demo] rendering {name} at {width}x{height}, {args.spp} spp")
-        frames_by_scene[name] = [
-            Path(p)
-            for p in data_gen.render_scene(
-                name,
-                scene_root,
-                resolution=(width, height),
-                spp=args.spp,
-                seed=args.seed,
-            )
-        ]
+    try:
+        frames_by_scene = _render(names, scene_root, (width, height), args)
+    except data_gen.FrameConflictError as e:
+        print(f"error: {e}", file=sys.stderr)
+        print(f"error: rerun with --force or another --out than {out}", file=sys.stderr)
+        return 2
     render_s = time.perf_counter() - started
 
     rows = []
@@ -184,6 +312,9 @@ def main(argv=None) -> int:
                 row["warp_valid_fraction"] = float(frac)
             rows.append(row)
             previous = (beauty, camera)
+    ao_rows = _evaluate_ao(
+        [frames[0] for frames in frames_by_scene.values()], out / "ao"
+    )
     all_frames = [f for frames in frames_by_scene.values() for f in frames]
     _contact_sheet(
         [frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png"
@@ -199,6 +330,7 @@ def main(argv=None) -> int:
         "total_seconds": total_s,
         "jax_backend": jax.default_backend(),
         "rows": rows,
+        "ao": ao_rows,
     }
     _write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     _write_atomic(out / "report.md", _report(summary))
@@ -257,6 +389,24 @@ def _report(summary: dict) -> str:
             lines.append(
                 f"| {r['scene']} | {r['frame']} | {r['warp_mae']:.4f} | "
                 f"{r['no_warp_mae']:.4f} | {r['warp_valid_fraction']:.2f} |"
+            )
+    if summary.get("ao"):
+        lines += [
+            "",
+            "## Screen-space AO vs ray-traced ambient visibility",
+            "",
+            "Default parameters of each method with its radius set to the",
+            "reference radius; MSE and mean bias (effect - reference) over surface",
+            "pixels, SSIM over the image (sky = 1). References: "
+            f"{AO_SPP} spp, constant falloff. Images: `ao/<scene>.png`.",
+            "",
+            "| scene | radius | method | MSE | bias | SSIM | time (s, incl. compile) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in summary["ao"]:
+            lines.append(
+                f"| {r['scene']} | {r['radius']:g} | {r['method']} | {r['mse']:.4f} | "
+                f"{r['bias']:+.3f} | {r['ssim']:.3f} | {r['seconds']:.2f} |"
             )
     return "\n".join(lines) + "\n"
 

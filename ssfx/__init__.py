@@ -4,6 +4,7 @@ Public names are re-exported here; modules whose names start with `_` are
 private.
 """
 
+from . import ao as ao
 from ._camera import Camera as Camera
 from ._gbuffer import GBuffer as GBuffer
 from ._safe import (

@@ -196,6 +196,17 @@ def _build_parser() -> _Parser:
     )
     info.add_argument("file", metavar="FILE.exr")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    apply = sub.add_parser("apply", help="run an effect on a G-buffer, write an EXR")
+    apply.add_argument("effect", choices=["ao"], help="effect family")
+    apply.add_argument("--method", required=True, help="ssao, hbao or gtao")
+    apply.add_argument(
+        "--gbuffer", required=True, metavar="PATH", help="gbuffer.exr or a frame folder"
+    )
+    apply.add_argument("--out", required=True, metavar="FILE.exr", help="output EXR")
+    apply.add_argument("--params", metavar="P.json", help="Params field values (JSON)")
+    apply.add_argument("--config", metavar="C.json", help="Config field values (JSON)")
+    apply.add_argument("--force", action="store_true", help="overwrite --out")
     return parser
 
 
@@ -370,7 +381,39 @@ def _cmd_info(args) -> int:
     return 0
 
 
-_COMMANDS = {"scenes": _cmd_scenes, "render": _cmd_render, "info": _cmd_info}
+def _cmd_apply(args) -> int:
+    from ssfx._apply import apply_ao
+    from ssfx.io import ExrError
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise _UsageError(f"{out} exists (use --force to overwrite)")
+    if not out.parent.is_dir():
+        raise _UsageError(f"output folder {out.parent} does not exist")
+    try:
+        written = apply_ao(
+            Path(args.gbuffer),
+            out,
+            method=args.method,
+            params=None if args.params is None else Path(args.params),
+            config=None if args.config is None else Path(args.config),
+            overwrite=args.force,
+        )
+    except ExrError as e:
+        _error("apply", str(e))
+        return EXIT_FAILURE
+    except ValueError as e:  # bad --method, --params or --config
+        raise _UsageError(str(e)) from None
+    print(f"wrote {written}")
+    return 0
+
+
+_COMMANDS = {
+    "scenes": _cmd_scenes,
+    "render": _cmd_render,
+    "info": _cmd_info,
+    "apply": _cmd_apply,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

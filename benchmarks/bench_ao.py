@@ -1,0 +1,126 @@
+"""Ambient occlusion: SSAO and HBAO, forward and gradient, two quality levels.
+
+The baseline of every forward case is the floor of any screen-space AO with the
+same tap count: a bare `jnp.take` of that many taps per pixel on the flattened
+depth map (indices from the pixel position plus fixed per-tap offsets within
+the projected radius, clipped at the border), summed over the tap axis, which
+is the last axis as DESIGN.md recommends. Everything an effect does beyond that
+(placing samples, projecting them, the depth test, the falloff, the blur) shows
+as the ratio. The baseline of every gradient case is the effect's own forward
+pass, so that ratio is the cost of the gradient over the forward pass.
+
+Gradients are reverse mode, of `sum(ct * AV)` with a fixed random cotangent,
+with respect to every Params field and the depth map.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ssfx.ao import HBAOConfig, HBAOParams, SSAOConfig, SSAOParams, hbao, ssao
+
+from . import _scenes
+from ._registry import Case, Context, benchmark
+
+#: Quality levels: (name, config, taps per pixel).
+#: SSAO: 8 and 16 samples, Crysis's range ("8 to 16", Mittring 2007).
+#: HBAO: 4 x 4 and 8 x 4 (directions x steps); 8 x 4 is the HBAOConfig default.
+_SSAO_LEVELS = (
+    ("low", SSAOConfig(samples=8), 8),
+    ("high", SSAOConfig(samples=16), 16),
+)
+_HBAO_LEVELS = (
+    ("low", HBAOConfig(directions=4, steps=4), 16),
+    ("high", HBAOConfig(directions=8, steps=4), 32),
+)
+_TAPS = sorted({t for _, _, t in _SSAO_LEVELS + _HBAO_LEVELS})
+
+
+def _cotangent(shape, seed=1):
+    return jnp.asarray(np.random.default_rng(seed).standard_normal(shape), jnp.float32)
+
+
+# -- baseline: a bare gather ------------------------------------------------------
+
+
+def _gather(flat, offsets, width, height):
+    rows = jnp.arange(height, dtype=jnp.int32)[:, None, None]
+    cols = jnp.arange(width, dtype=jnp.int32)[None, :, None]
+    y = jnp.clip(rows + offsets[:, 1], 0, height - 1)
+    x = jnp.clip(cols + offsets[:, 0], 0, width - 1)
+    return jnp.sum(jnp.take(flat, y * width + x, mode="clip"), axis=-1)
+
+
+def _register_gather(taps: int) -> None:
+    @benchmark(
+        f"ao.baseline.gather_{taps}",
+        config={"taps": taps, "layout": "(h, w, taps), tap axis last"},
+        description=f"bare `jnp.take` of {taps} taps per pixel on the depth map",
+    )
+    def _setup(ctx: Context) -> Case:
+        _, gb = _scenes.scene(ctx.width, ctx.height)
+        rng = np.random.default_rng(0)
+        # Offsets within ~20 px, the projected radius of the scene's contact
+        # regions at 512 px (passed as an argument: no closed-over constant).
+        offsets = jnp.asarray(rng.integers(-20, 21, (taps, 2)), jnp.int32)
+        flat = gb.finite_view_z().reshape(-1)
+        return Case(
+            lambda f, o: _gather(f, o, ctx.width, ctx.height),
+            (flat, offsets),
+        )
+
+
+for _taps in _TAPS:
+    _register_gather(_taps)
+
+
+# -- effects ----------------------------------------------------------------------
+
+
+def _register(effect, name, params, level, config, taps) -> None:
+    info = {"level": level, "taps": taps, **_config_dict(config)}
+
+    @benchmark(
+        f"ao.{name}.{level}",
+        baseline=f"ao.baseline.gather_{taps}",
+        config=info,
+        description=f"`{name}` forward, {taps} taps per pixel",
+    )
+    def _forward(ctx: Context) -> Case:
+        cam, gb = _scenes.scene(ctx.width, ctx.height)
+        return Case(lambda g, c, p: effect(g, c, p, config=config), (gb, cam, params))
+
+    @benchmark(
+        f"ao.{name}.{level}.grad",
+        baseline=f"ao.{name}.{level}",
+        config={**info, "wrt": "every Params field and view_z"},
+        description=f"`{name}` reverse-mode gradient (ratio: over its forward)",
+    )
+    def _grad(ctx: Context) -> Case:
+        cam, gb = _scenes.scene(ctx.width, ctx.height)
+
+        def loss(p, view_z, g, c, ct):
+            g = eqx.tree_at(lambda b: b.view_z, g, view_z)
+            return jnp.sum(ct * effect(g, c, p, config=config))
+
+        return Case(
+            jax.grad(loss, argnums=(0, 1)),
+            (params, gb.view_z, gb, cam, _cotangent(ctx.shape)),
+        )
+
+
+def _config_dict(config) -> dict:
+    return {
+        f: getattr(config, f)
+        for f in ("samples", "variant", "directions", "steps", "falloff")
+        if hasattr(config, f)
+    } | {"blur_passes": config.blur_passes}
+
+
+for _level, _config, _taps in _SSAO_LEVELS:
+    _register(ssao, "ssao", SSAOParams(), _level, _config, _taps)
+for _level, _config, _taps in _HBAO_LEVELS:
+    _register(hbao, "hbao", HBAOParams(), _level, _config, _taps)

@@ -1,0 +1,824 @@
+"""Ground-truth ambient occlusion (GTAO): horizon search in screen-space slices.
+
+The estimator of Jimenez et al. 2016, in the form of Intel's XeGTAO (names,
+constants and tuned defaults follow `XeGTAO.hlsli`). For each pixel:
+
+1. `slices` planes through the view vector (slice `k` at screen angle
+   `phi = (k + noise) pi / slices`), each with the G-buffer normal projected
+   into it: angle `n` from the view vector, length `|n_proj|`.
+2. On both sides of the pixel, `steps` samples along the slice's screen line
+   out to the projected radius. Each sample is a point of the depth map; its
+   *horizon cosine* (the cosine of its direction from the pixel's point to the
+   view vector) is lerped toward the tangent-plane value `cos(n +- pi/2)` by
+   the falloff weight of its distance (XeGTAO), and the horizon of a side is
+   the (soft) maximum over its samples.
+3. The cosine-weighted visible arc between the two horizons, in closed form
+   (the paper's Eq. 10): `a(h) = (-cos(2h - n) + cos n + 2 h sin n) / 4` per
+   side, weighted by `|n_proj|`, averaged over slices.
+
+With exact horizons this is *exactly* the ambient visibility of `ssfx.ao` for
+the constant falloff (every direction above both horizons of every slice is
+unoccluded, every direction below is occluded within the radius): the
+integral over the hemisphere written in slice coordinates
+(`d omega = |sin theta| d theta d phi`, `cos(omega, n) = |n_proj| cos(theta -
+n)`). What remains are the estimator's approximations: a finite number of
+slices and steps, and the height-field assumption (everything behind a sample
+counts as solid; `thin_occluder_compensation` relaxes it).
+
+Design decisions (see the function docstrings for the details):
+
+- **Sub-pixel depth on the slice.** Samples are taken at their exact positions
+  on the slice line (not snapped to pixel centres as XeGTAO does; snapping
+  moves samples off the slice and makes tilted planes occlude themselves). The
+  depth there is that of the containing pixel's tangent plane (from its depth
+  and geometric normal), extrapolated by at most half a pixel: exact on planes,
+  second-order accurate on curved surfaces, and never a phantom surface between
+  a foreground and a background pixel (which interpolating the depth map
+  would invent at every silhouette). It is continuous in the sample position,
+  so gradients with respect to the radius and the sample distribution are
+  useful.
+- **Soft horizon.** The maximum over a side's samples is relaxed to a
+  *mellowmax* (`softness * log(mean(exp(c / softness)))`): at most the hard
+  maximum, equal to it when all candidates agree (a flat surface stays exactly
+  unoccluded), and every occluder gets a gradient. `softness = 0` is the hard
+  maximum, exactly.
+- **Borders and sky.** Off-screen samples are dropped (they read nothing, not
+  the clamped edge): their candidate is the tangent-plane horizon, so a side
+  with no sample on screen stays unoccluded. Samples landing on sky pixels are
+  no occluders.
+- **Left out of XeGTAO on purpose**, because each breaks the exactness above:
+  the `+ saturate((10 - radius_px) / 100) / 2` fade for small radii and the
+  `lerp(|n_proj|, 1, 0.05)` fudge. XeGTAO's depth MIP chain (a bandwidth
+  optimisation of GPUs) and its denoiser are not part of the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from .._camera import Camera
+from .._checks import check_shape, check_value
+from .._gbuffer import GBuffer
+from .._safe import TINY, safe_div, safe_sqrt
+from ._common import (
+    FALLOFFS,
+    Falloff,
+    apply_power,
+    check_choice,
+    check_inputs,
+    check_int,
+    falloff,
+    finish,
+    noise_tile,
+    radius_to_px,
+    resolve_key,
+)
+
+#: XeGTAO's quality levels, `(slices, steps per side)`: `XeGTAO.h`, `QualityLevel`
+#: 0-3 (low, medium, high, ultra). High is XeGTAO's default.
+QUALITY_LEVELS: dict[str, tuple[int, int]] = {
+    "low": (1, 2),
+    "medium": (2, 2),
+    "high": (3, 3),
+    "ultra": (9, 3),
+}
+
+#: XeGTAO's `pixelTooCloseThreshold`: every sample is pushed this many pixels
+#: out from the centre, so that the first one reads a neighbour, not the centre
+#: pixel (which carries no horizon information).
+PIXEL_TOO_CLOSE = 1.3
+
+#: Fractional part of the golden ratio: XeGTAO's R1 sequence that decorrelates
+#: the step jitter of the slices and steps of one pixel.
+_GOLDEN = 0.6180339887498948482
+
+#: Largest relative change of depth the tangent-plane extrapolation may make
+#: within half a pixel (it is ~0 except at grazing angles, where the plane is
+#: nearly edge-on and extrapolation is unreliable).
+_MAX_PLANE_CORRECTION = 0.5
+
+#: `dot(n_geo, ray)` above which a pixel's plane is treated as edge-on (no
+#: extrapolation): keeps the slope finite.
+_EDGE_ON = -1e-3
+
+
+def _as_param(x) -> Array:
+    """`jnp.asarray`, floating, and never weakly typed.
+
+    A weakly typed scalar (from a Python float) and a strongly typed one are
+    different to `jit`'s cache; making every field strong means a new value of
+    any kind never recompiles.
+    """
+    x = jnp.asarray(x)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    return jnp.asarray(x, dtype=dtype)
+
+
+class GTAOConfig(eqx.Module):
+    """Static settings of `gtao` (changing one recompiles).
+
+    **Arguments:**
+
+    - `slices`: number of slice planes per pixel (XeGTAO `sliceCount`).
+    - `steps`: samples per side of each slice (XeGTAO `stepsPerSlice`); a pixel
+      reads `2 * slices * steps` depths.
+    - `falloff`: the distance weight, as in the ambient-visibility definition
+      of `ssfx.ao`: `"constant"` is XeGTAO's ramp, weight 1 up to
+      `(1 - falloff_range) R` and linear down to 0 at the radius `R`
+      (`falloff_range -> 0` gives the definition's hard cut at `R`);
+      `"linear"` (`1 - t/R`, XeGTAO's ramp with `falloff_range = 1`) and
+      `"smooth"` (`(1 - (t/R)^2)^2`) use the definition's `W` directly and
+      ignore `falloff_range`.
+    - `bent_normals`: also return the bent normal (the paper's Algorithm 2).
+    - `slice_normalization`: divide the slices' visibility by their value for
+      an unoccluded hemisphere (and correct the bent normal alike), so that a
+      flat surface is exactly unoccluded at any slice count; `False` is the
+      paper's and XeGTAO's plain average, exact only as `slices -> infinity`
+      (one slice over-brightens or darkens tilted surfaces by up to 40%).
+
+    The defaults are XeGTAO's "high" quality; `GTAOConfig.quality(level)` gives
+    the others.
+    """
+
+    slices: int = eqx.field(static=True, default=3)
+    steps: int = eqx.field(static=True, default=3)
+    falloff: Falloff = eqx.field(static=True, default="constant")
+    bent_normals: bool = eqx.field(static=True, default=False)
+    slice_normalization: bool = eqx.field(static=True, default=True)
+
+    def __check_init__(self):
+        check_int("slices", self.slices, minimum=1)
+        check_int("steps", self.steps, minimum=1)
+        check_choice("falloff", self.falloff, FALLOFFS)
+        for name in ("bent_normals", "slice_normalization"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(
+                    f"`{name}` must be a bool, got {type(getattr(self, name))}"
+                )
+
+    @classmethod
+    def quality(
+        cls,
+        level: Literal["low", "medium", "high", "ultra"],
+        *,
+        falloff: Falloff = "constant",
+        bent_normals: bool = False,
+        slice_normalization: bool = True,
+    ) -> GTAOConfig:
+        """XeGTAO's quality preset `level`: slices x steps of 1x2, 2x2, 3x3, 9x3."""
+        check_choice("level", level, tuple(QUALITY_LEVELS))
+        slices, steps = QUALITY_LEVELS[level]
+        return cls(
+            slices=slices,
+            steps=steps,
+            falloff=falloff,
+            bent_normals=bent_normals,
+            slice_normalization=slice_normalization,
+        )
+
+
+class GTAOParams(eqx.Module):
+    """Continuous parameters of `gtao` (new values never recompile).
+
+    Every field is a scalar array. The defaults are XeGTAO's, which were tuned
+    by a grid search against 512-spp ray-traced ambient occlusion on its
+    training scenes (`XeGTAO.h`, `XE_GTAO_DEFAULT_*`).
+
+    **Arguments:**
+
+    - `radius`: XeGTAO's `EffectRadius`, world units (default 0.5, XeGTAO's).
+    - `radius_multiplier`: the radius actually searched is
+      `radius * radius_multiplier` (default 1.457, tuned by XeGTAO to counter
+      the screen-space estimator's biases against ray-traced AO of radius
+      `radius`; set 1 to search exactly `radius`).
+    - `falloff_range`: fraction of the searched radius over which the weight of
+      the `"constant"` falloff ramps down to 0, in (0, 1] (default 0.615,
+      tuned).
+    - `sample_distribution_power`: step `j` samples at
+      `((j + jitter) / steps) ** power` of the radius; `> 1` concentrates
+      samples near the centre, where small crevices are (default 2, tuned).
+    - `thin_occluder_compensation`: XeGTAO's thickness heuristic: a sample's
+      falloff distance counts its depth difference `1 + this` times, so
+      occluders far in front or behind (thin objects, which the depth map
+      shows as walls) fade sooner; `>= 0` (default 0, XeGTAO's).
+    - `final_power`: output `AV ** final_power` (default 2.2, tuned).
+    - `softness`: temperature of the soft horizon maximum, in units of horizon
+      cosine; `0` is the hard maximum (default 0: XeGTAO's values were tuned
+      with it). The soft maximum lowers each horizon cosine by at most
+      `softness * log(steps)`; small values such as 0.02 let gradients reach
+      every occluder, not only the highest.
+    - `depth_bias`: the pixel's own point is moved this fraction of its depth
+      toward the camera so that rounding on flat surfaces never reads as
+      occlusion, in [0, 1) (default 1e-5, XeGTAO's value for FP32 depth).
+    """
+
+    radius: Float[Array, ""] = eqx.field(converter=_as_param, default=0.5)
+    radius_multiplier: Float[Array, ""] = eqx.field(converter=_as_param, default=1.457)
+    falloff_range: Float[Array, ""] = eqx.field(converter=_as_param, default=0.615)
+    sample_distribution_power: Float[Array, ""] = eqx.field(
+        converter=_as_param, default=2.0
+    )
+    thin_occluder_compensation: Float[Array, ""] = eqx.field(
+        converter=_as_param, default=0.0
+    )
+    final_power: Float[Array, ""] = eqx.field(converter=_as_param, default=2.2)
+    softness: Float[Array, ""] = eqx.field(converter=_as_param, default=0.0)
+    depth_bias: Float[Array, ""] = eqx.field(converter=_as_param, default=1e-5)
+
+    def __check_init__(self):
+        for name, ok, what in self._rules():
+            check_shape(name, getattr(self, name), ())
+            check_value(name, ok, what, getattr(self, name))
+
+    def _rules(self):
+        """`(field, ok, expected)` per field; `gtao` re-checks them at runtime."""
+        finite = {f: jnp.isfinite(getattr(self, f)) for f in _PARAM_FIELDS}
+        return (
+            ("radius", finite["radius"] & (self.radius > 0), "positive"),
+            (
+                "radius_multiplier",
+                finite["radius_multiplier"] & (self.radius_multiplier > 0),
+                "positive",
+            ),
+            (
+                "falloff_range",
+                (self.falloff_range > 0) & (self.falloff_range <= 1),
+                "in (0, 1]",
+            ),
+            (
+                "sample_distribution_power",
+                finite["sample_distribution_power"]
+                & (self.sample_distribution_power > 0),
+                "positive",
+            ),
+            (
+                "thin_occluder_compensation",
+                finite["thin_occluder_compensation"]
+                & (self.thin_occluder_compensation >= 0),
+                "non-negative",
+            ),
+            (
+                "final_power",
+                finite["final_power"] & (self.final_power > 0),
+                "positive",
+            ),
+            ("softness", finite["softness"] & (self.softness >= 0), "non-negative"),
+            (
+                "depth_bias",
+                (self.depth_bias >= 0) & (self.depth_bias < 1),
+                "in [0, 1)",
+            ),
+        )
+
+
+_PARAM_FIELDS = (
+    "radius",
+    "radius_multiplier",
+    "falloff_range",
+    "sample_distribution_power",
+    "thin_occluder_compensation",
+    "final_power",
+    "softness",
+    "depth_bias",
+)
+
+
+def _check_params_at_runtime(params: GTAOParams) -> GTAOParams:
+    # Construction already checked concrete values; this catches values that
+    # arrive traced (inside jit, grad or vmap), once, at the entry point.
+    for name, ok, what in params._rules():
+        value = eqx.error_if(
+            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
+        )
+        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
+    return params
+
+
+def _check_key(key) -> None:
+    if key is None:
+        return
+    dtype = getattr(key, "dtype", None)
+    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
+    if not ((typed and np.shape(key) == ()) or raw):
+        raise ValueError(
+            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
+            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
+        )
+
+
+# -- small vector helpers on component tuples (taps stay the last array axis) --
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    )
+
+
+def _components(v: Array, *extra: int):
+    """`v[..., i]` with `extra` trailing unit axes for broadcasting over taps."""
+    shape = v.shape[:-1] + (1,) * len(extra)
+    return tuple(v[..., i].reshape(shape) for i in range(3))
+
+
+# -- the estimator -------------------------------------------------------------
+
+
+class _Pixels(NamedTuple):
+    """Per-pixel camera-space maps, as tuples of `(h, w)` components.
+
+    The conventions of `ssfx.ao._common.view_geometry` (sky where the
+    G-buffer says so or the depth is not finite and positive; `view_z` 1.0
+    there; zero normals replaced by the direction to the camera), computed
+    component-wise: on XLA:CPU a reduction over a minor axis of size 3 (as in
+    `safe_normalize` of an `(h, w, 3)` map) costs as much as GTAO's whole
+    horizon search at 512^2.
+    """
+
+    view_z: Array
+    sky: Array
+    x: Array  # pixel centres, pixel units
+    y: Array
+    ray: tuple[Array, Array, Array]  # camera-space point at view_z = 1
+    normal: tuple[Array, Array, Array]  # unit shading normal
+    geo_normal: tuple[Array, Array, Array]  # geometric normal (unit or 0)
+    depth_code: Array  # (h * w,) view_z, 0 at sky: one gather, two facts
+
+
+def _rotate(m: Array, v: Array) -> tuple[Array, Array, Array]:
+    c = tuple(v[..., j] for j in range(3))
+    return tuple(m[i, 0] * c[0] + m[i, 1] * c[1] + m[i, 2] * c[2] for i in range(3))
+
+
+def _pixels(gbuffer: GBuffer, camera: Camera) -> _Pixels:
+    h, w = camera.shape
+    dtype = gbuffer.view_z.dtype
+    z = gbuffer.view_z
+    sky = gbuffer.sky | ~jnp.isfinite(z) | (z <= 0)
+    view_z = jnp.where(sky, 1.0, z)
+    x = jnp.broadcast_to(jnp.arange(w, dtype=dtype) + 0.5, (h, w))
+    y = jnp.broadcast_to((jnp.arange(h, dtype=dtype) + 0.5)[:, None], (h, w))
+    inv_f = 1.0 / camera.focal_px
+    ray_x = (x + camera.jitter_px[0] - 0.5 * w) * inv_f
+    ray_y = (0.5 * h - y - camera.jitter_px[1]) * inv_f
+    ray = (ray_x.astype(dtype), ray_y.astype(dtype), jnp.ones((h, w), dtype))
+    rotation = camera.world_to_camera[:3, :3]
+    normal = _rotate(rotation, gbuffer.normal)
+    sq = _dot(normal, normal)
+    ok = sq > TINY
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    inv_ray = 1.0 / jnp.sqrt(_dot(ray, ray))
+    normal = tuple(
+        jnp.where(ok, c * inv, -r * inv_ray).astype(dtype)
+        for c, r in zip(normal, ray, strict=True)
+    )
+    geo = tuple(c.astype(dtype) for c in _rotate(rotation, gbuffer.geo_normal))
+    depth_code = jnp.where(sky, 0.0, view_z).reshape(-1)
+    return _Pixels(view_z, sky, x, y, ray, normal, geo, depth_code)
+
+
+def _plane_slopes(pix: _Pixels, focal_px: Array) -> tuple[Array, Array]:
+    """Per-pixel slopes of the tangent plane's inverse depth, for the gather.
+
+    `1 / view_z` is affine in pixel coordinates on a plane; relative to the
+    pixel centre's value its slope is `(n_x, -n_y) / (f dot(n, ray))` with
+    `ray` the pixel's ray at unit depth and `n` the camera-space geometric
+    normal (its length cancels out). Zero (no extrapolation) at zero normals
+    and edge-on planes; sky pixels are never read as occluders.
+    """
+    n = pix.geo_normal
+    n_dot_ray = _dot(n, pix.ray)
+    sq = _dot(n, n)
+    facing = n_dot_ray < _EDGE_ON * jnp.sqrt(sq)
+    inv = jnp.where(facing, 1.0 / (focal_px * jnp.where(facing, n_dot_ray, -1.0)), 0.0)
+    return (n[0] * inv).reshape(-1), (-n[1] * inv).reshape(-1)
+
+
+def _weights(base, radius_world, falloff_range, kind):
+    if kind == "constant":
+        # XeGTAO: saturate(dist * falloffMul + falloffAdd), falloffMul =
+        # -1 / (range R), falloffAdd = 1 / range.
+        return jnp.clip((radius_world - base) / (falloff_range * radius_world), 0, 1)
+    return falloff(base, radius_world, kind)
+
+
+#: Abramowitz & Stegun 4.4.49: `atan(a) = a * poly(a^2)` on [0, 1], error
+#: below 2e-8 rad. XLA:CPU's own `atan2` (and `cos`, `sin`, `acos`) cost 10-35
+#: ns an element at 512^2 against ~1 ns for a fused polynomial, and GTAO needs
+#: two per slice and pixel.
+_ATAN_COEFFS = (
+    0.0028662257,
+    -0.0161657367,
+    0.0429096138,
+    -0.0752896400,
+    0.1065626393,
+    -0.1420889944,
+    0.1999355085,
+    -0.3333314528,
+    1.0,
+)
+
+
+def _atan2(y: Array, x: Array) -> Array:
+    """`arctan2(y, x)` from a polynomial; 0 with zero gradient at `(0, 0)`."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    big, small = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    nonzero = big > 0
+    a = jnp.where(nonzero, small / jnp.where(nonzero, big, 1.0), 0.0)
+    a2 = a * a
+    poly = _ATAN_COEFFS[0]
+    for coeff in _ATAN_COEFFS[1:]:
+        poly = poly * a2 + coeff
+    r = a * poly
+    r = jnp.where(ay > ax, 0.5 * math.pi - r, r)
+    r = jnp.where(x < 0, math.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+def _arc(c0, s0, c1, s1, n, cos_n, sin_n):
+    """The paper's Eq. 10 for both sides, from the horizons' cosines and sines.
+
+    `h1 = acos(c0) >= 0` on the `+o` side and `h0 = -acos(c1) <= 0` on the
+    other, `s = sqrt(1 - c^2)`: `sum_h (-cos(2h - n) + cos n + 2 h sin n) / 4`
+    with `cos(2h - n)` by the double-angle formulas and `h0 + h1` by one
+    `atan2` (instead of two `acos` and two `cos`).
+    """
+    cos_2h1_n = (c0 * c0 - s0 * s0) * cos_n + 2.0 * s0 * c0 * sin_n
+    cos_2h0_n = (c1 * c1 - s1 * s1) * cos_n - 2.0 * s1 * c1 * sin_n
+    h_sum = _atan2(s0 * c1 - c0 * s1, c0 * c1 + s0 * s1)
+    return 0.25 * (2.0 * cos_n - cos_2h0_n - cos_2h1_n + 2.0 * h_sum * sin_n)
+
+
+def _bent_terms(c0, s0, c1, s1, cos_n, sin_n):
+    """The paper's Algorithm 2: the arc integral of the direction, as its
+    components along the slice axis `o` (`t0`) and the view vector (`t1`),
+    by multiple-angle formulas from the horizons' cosines and sines."""
+
+    def side(c, s):
+        # sin/cos of h and 3h for h with cos h = c, sin h = s.
+        c3, s3 = (4.0 * c * c - 3.0) * c, (3.0 - 4.0 * s * s) * s
+        sin_h_n = s * cos_n - c * sin_n
+        sin_3h_n = s3 * cos_n - c3 * sin_n
+        sin_hn = s * cos_n + c * sin_n
+        cos_3h_n = c3 * cos_n + s3 * sin_n
+        cos_hn = c * cos_n - s * sin_n
+        return 6.0 * sin_h_n - sin_3h_n - 3.0 * sin_hn, -cos_3h_n - 3.0 * cos_hn
+
+    a0, b0 = side(c0, s0)
+    a1, b1 = side(c1, -s1)
+    t0 = (a0 + a1 + 16.0 * sin_n) / 12.0
+    t1 = (b0 + b1 + 8.0 * cos_n) / 12.0
+    return t0, t1
+
+
+def _soft_max_last(c: Array, softness: Array) -> Array:
+    """Mellowmax over the last axis: `tau log(mean exp(c / tau))`, hard max at 0."""
+    m = jnp.max(c, axis=-1)
+    positive = softness > 0
+    tau = jnp.where(positive, softness, 1.0)
+    e = jnp.exp((c - m[..., None]) / tau)
+    soft = m + tau * jnp.log(jnp.mean(e, axis=-1))
+    return jnp.where(positive, soft, m)
+
+
+def gtao(
+    gbuffer: GBuffer,
+    camera: Camera,
+    params: GTAOParams,
+    *,
+    config: GTAOConfig = GTAOConfig(),  # noqa: B008 (immutable, static)
+    key: PRNGKeyArray | None = None,
+) -> Float[Array, "h w"] | tuple[Float[Array, "h w"], Float[Array, "h w 3"]]:
+    """Ground-truth-based ambient occlusion (GTAO) of a G-buffer.
+
+    **Arguments:**
+
+    - `gbuffer`: the G-buffer; `view_z`, `normal` (shading: the hemisphere and
+      the projected normal) and `geo_normal` (the sub-pixel depth of samples)
+      are read. Pixels with sky, non-finite or non-positive depth are sky.
+    - `camera`: the camera that made it (same image size).
+    - `params`: `GTAOParams` (radius in world units, falloff, powers, soft
+      horizon).
+    - `config`: `GTAOConfig` (static: slices, steps, falloff kind, bent
+      normals).
+    - `key`: PRNG key of the per-pixel slice rotation and step jitter (a 4x4
+      tile of stratified noise, `ssfx.ao._common.tiled_noise`); `None` uses
+      the fixed key `jax.random.key(0)`.
+
+    **Returns:** the ambient visibility `AV ** final_power`, `(h, w)` in
+    [0, 1], 1 = unoccluded, exactly 1 at sky pixels. With
+    `config.bent_normals`, the pair `(av, bent_normal)` where `bent_normal` is
+    `(h, w, 3)`: the unit camera-space direction of least occlusion (the
+    cosine-weighted mean unoccluded direction; it faces the viewer like the
+    normal, `z < 0`), zero at sky pixels.
+
+    ??? cite
+
+        [Jimenez, Wu, Pesce, Jarabo 2016, "Practical real-time strategies for
+        accurate indirect occlusion"](https://www.activision.com/cdn/research/Practical_Real_Time_Strategies_for_Accurate_Indirect_Occlusion_NEW%20VERSION_COLOR.pdf)
+
+        ```bibtex
+        @techreport{Jimenez2016GTAO,
+          title = {Practical Real-Time Strategies for Accurate Indirect
+                   Occlusion},
+          author = {Jimenez, Jorge and Wu, Xian-Chun and Pesce, Angelo and
+                    Jarabo, Adrian},
+          institution = {Activision Blizzard},
+          number = {ATVI-TR-16-01},
+          year = {2016},
+        }
+        ```
+
+        [Intel XeGTAO 2021](https://github.com/GameTechDev/XeGTAO) (Filip
+        Strugar, Steve McCalla): the implementation whose structure, names and
+        tuned defaults this follows.
+    """
+    if not isinstance(gbuffer, GBuffer):
+        raise TypeError(f"`gbuffer` must be an ssfx.GBuffer, got {type(gbuffer)}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"`camera` must be an ssfx.Camera, got {type(camera)}")
+    if not isinstance(params, GTAOParams):
+        raise TypeError(f"`params` must be a GTAOParams, got {type(params)}")
+    if not isinstance(config, GTAOConfig):
+        raise TypeError(f"`config` must be a GTAOConfig, got {type(config)}")
+    check_inputs(gbuffer, camera)
+    _check_key(key)
+    params = _check_params_at_runtime(params)
+    return _gtao(gbuffer, camera, params, config, noise_tile(resolve_key(key)))
+
+
+def _tile(x: Array, h: int, w: int) -> Array:
+    """`(..., t, t)` noise-tile maps repeated over `(..., h, w)` (pixel `(i, j)`
+    reads `(i % t, j % t)`, as `tiled_noise` does).
+
+    Written as a product with 0/1 selection matrices, which is exact and, unlike
+    `jnp.tile`, is not fused into the consumers: inside a fusion the tile's
+    broadcast-reshape turns every read into index arithmetic that XLA:CPU does
+    not vectorise (a 50-op elementwise chain at 2x512^2 ran 6x slower).
+    """
+    t = x.shape[-1]
+    rows = (jnp.arange(h)[:, None] % t == jnp.arange(t)[None, :]).astype(x.dtype)
+    cols = (jnp.arange(w)[:, None] % t == jnp.arange(t)[None, :]).astype(x.dtype)
+    return jnp.einsum("ia,...ab,jb->...ij", rows, x, cols)
+
+
+def _sum0(x: Array) -> Array:
+    # Sum over a short leading axis as unrolled adds: XLA:CPU reduces a leading
+    # axis ~100x slower than it adds whole images (DESIGN.md).
+    total = x[0]
+    for i in range(1, x.shape[0]):
+        total = total + x[i]
+    return total
+
+
+def _gtao(gbuffer, camera, params, config, noise_tile):
+    # Layout: every map is an (h, w) image, kept in Python lists over slices
+    # and sides. XLA:CPU vectorises along the minor (image) axis only, and
+    # reduces over a leading axis ~100x slower than it adds images (DESIGN.md):
+    # with the slices stacked in a leading axis, the gradient of every
+    # per-pixel value used by all slices is such a reduction and took 60% of
+    # the backward pass; with the slice/side/step axes last (the taps-last
+    # layout) the forward pass ran 10-15x slower.
+    h, w = camera.shape
+    n_slices, n_steps = config.slices, config.steps
+    pix = _pixels(gbuffer, camera)
+    dtype = pix.view_z.dtype
+    table_z = pix.depth_code
+    table_sx, table_sy = _plane_slopes(pix, camera.focal_px)
+    f = camera.focal_px
+    inv_f = 1.0 / f
+
+    # -- the pixel (XeGTAO MainPass, before the slice loop) ------------------
+    z_c = pix.view_z * (1.0 - params.depth_bias)
+    ray, nrm = pix.ray, pix.normal
+    inv_ray = 1.0 / jnp.sqrt(_dot(ray, ray))
+    v = tuple(-r * inv_ray for r in ray)  # unit, toward the camera
+    r_dot_v = -1.0 / inv_ray
+    z_r_dot_v = z_c * r_dot_v
+    radius_world = params.radius * params.radius_multiplier
+    radius_px = radius_to_px(radius_world, z_c, f)
+    # (e1, e2, v) orthonormal: e1 is the image's +x made orthogonal to v, e2 is
+    # (about) +y; at the image centre the slice azimuth is XeGTAO's screen
+    # angle phi.
+    inv_e1 = 1.0 / jnp.sqrt(jnp.maximum(1.0 - v[0] * v[0], TINY))
+    e1 = ((1.0 - v[0] * v[0]) * inv_e1, -v[0] * v[1] * inv_e1, -v[0] * v[2] * inv_e1)
+    e2 = _cross(e1, v)
+
+    # -- slices (paper Algorithm 1, lines 5-15) --------------------------------
+    # Slice k is the plane through the view vector at azimuth
+    # psi = (k + noise) pi / slices *around the view vector*. The paper's
+    # integral is over that azimuth; XeGTAO spaces slices evenly in *screen*
+    # angle instead, which is uneven around the view vector of off-centre
+    # pixels and biases tilted surfaces (3% at 40 degrees off-axis with 9
+    # slices). cos/sin psi depend on the pixel only through the noise tile:
+    # evaluated on the tile, then repeated over the image.
+    k = np.arange(n_slices)[:, None, None]
+    psi = (k + noise_tile[None, ..., 0].astype(dtype)) * (math.pi / n_slices)
+    cos_psi, sin_psi = _tile(jnp.cos(psi), h, w), _tile(jnp.sin(psi), h, w)
+    slices = []
+    for i in range(n_slices):
+        # The slice plane's in-plane axis `o` (orthogonal to v; XeGTAO's
+        # orthogonalised `directionVec`); the projected normal is
+        # (n.o) o + (n.v) v.
+        o = tuple(cos_psi[i] * a + sin_psi[i] * b for a, b in zip(e1, e2, strict=True))
+        n_dot_o, n_dot_v = _dot(nrm, o), _dot(nrm, v)
+        proj_len = safe_sqrt(n_dot_o * n_dot_o + n_dot_v * n_dot_v)
+        # n, the signed angle of the projected normal from the view vector, is
+        # clamped to [-pi/2, pi/2] (XeGTAO's saturate(cosNorm)): cos n >= 0.
+        n_dot_v = jnp.maximum(n_dot_v, 0.0)
+        sq = n_dot_o * n_dot_o + n_dot_v * n_dot_v
+        ok = sq > TINY
+        inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+        cos_n = jnp.where(ok, n_dot_v * inv, 1.0)
+        sin_n = n_dot_o * inv
+        # The slice's screen line: the image of `centre + t o`, whose
+        # pixel-space direction at t = 0 is (o_x - r_x o_z, -(o_y - r_y o_z))
+        # (never zero: o is orthogonal to the ray).
+        omega_x = o[0] - ray[0] * o[2]
+        omega_y = ray[1] * o[2] - o[1]
+        inv_omega = 1.0 / jnp.sqrt(jnp.maximum(omega_x**2 + omega_y**2, TINY))
+        omega_x, omega_y = omega_x * inv_omega, omega_y * inv_omega
+        # A sample d pixels along the line sees the point z_s r_s with
+        # r_s = r + d (omega_x, -omega_y, 0) / f, in the slice plane. Its
+        # offset from the pixel's point in the slice frame (v, o) is
+        #   delta . v = z_s (r.v + d B) - z_c r.v,   delta . o = z_s d C
+        # (r.o = 0): no 3-vectors per sample.
+        b_v = (omega_x * v[0] - omega_y * v[1]) * inv_f
+        c_o = (omega_x * o[0] - omega_y * o[1]) * inv_f
+        slices.append(
+            dict(
+                o=o,
+                proj_len=proj_len,
+                cos_n=cos_n,
+                sin_n=sin_n,
+                n=_atan2(sin_n, cos_n),
+                omega=(omega_x, omega_y),
+                b_v=b_v,
+                c_o=c_o,
+            )
+        )
+    # Horizon cosines of the tangent plane on the +o and -o sides:
+    # cos(n + pi/2) = -sin n and cos(n - pi/2) = sin n.
+    low = tuple(-sl["sin_n"] for sl in slices) + tuple(sl["sin_n"] for sl in slices)
+    sign = (1.0,) * n_slices + (-1.0,) * n_slices
+    step_noise = _tile(noise_tile[None, ..., 1].astype(dtype), h, w)[0]
+    power = params.sample_distribution_power
+    falloff_range = params.falloff_range
+    # (1 + t)^2 - 1: the extra weight of the squared depth difference.
+    thickness_sq = params.thin_occluder_compensation * (
+        2.0 + params.thin_occluder_compensation
+    )
+    softness = params.softness
+    tau = jnp.where(softness > 0, softness, 1.0)
+
+    def sample(j, carry):
+        """Step `j` on both sides of every slice (lines 19-24); updates the
+        running (soft) maximum of each side's horizon cosine."""
+        best, acc = carry
+        index, subpixel, dist_px = [], [], []
+        for p in range(2 * n_slices):
+            i = p % n_slices
+            if p < n_slices:
+                # XeGTAO's R1 jitter of step j in slice i:
+                # frac(noise + (i + j steps) golden); then
+                # ((j + jitter) / steps) ** power as exp(power log(.)) (jnp.power
+                # is ~5x slower on XLA:CPU), finite in value and gradient at 0.
+                jitter = jnp.mod(step_noise + (i + j * n_steps) * _GOLDEN, 1.0)
+                frac = (j + jitter) / n_steps
+                positive = frac > 0
+                s = jnp.where(
+                    positive,
+                    jnp.exp(power * jnp.log(jnp.where(positive, frac, 1.0))),
+                    0.0,
+                )
+                dist_px.append(s * radius_px + PIXEL_TOO_CLOSE)
+            d = sign[p] * dist_px[i]
+            x_s = pix.x + d * slices[i]["omega"][0]
+            y_s = pix.y + d * slices[i]["omega"][1]
+            fx, fy = jnp.floor(x_s), jnp.floor(y_s)
+            inside = (fx >= 0) & (fx < w) & (fy >= 0) & (fy < h)
+            ix = jnp.clip(fx, 0, w - 1).astype(jnp.int32)
+            iy = jnp.clip(fy, 0, h - 1).astype(jnp.int32)
+            index.append(iy * w + ix)
+            subpixel.append((x_s - (fx + 0.5), y_s - (fy + 0.5), inside))
+        # One gather per table for all slices and sides (one scatter each in
+        # the backward pass).
+        index = jnp.stack(index)
+        code_all = jnp.take(table_z, index, mode="clip")
+        slope_x_all = jnp.take(table_sx, index, mode="clip")
+        slope_y_all = jnp.take(table_sy, index, mode="clip")
+        new_best, new_acc = [], []
+        for p in range(2 * n_slices):
+            i = p % n_slices
+            dx, dy, inside = subpixel[p]
+            code = code_all[p]
+            valid = inside & (code > 0)
+            # Sub-pixel depth on the fetched pixel's tangent plane (module doc).
+            correction = jnp.clip(
+                slope_x_all[p] * dx + slope_y_all[p] * dy,
+                -_MAX_PLANE_CORRECTION,
+                _MAX_PLANE_CORRECTION,
+            )
+            z_s = jnp.where(valid, code, 1.0) / (1.0 + correction)
+            d = sign[p] * dist_px[i]
+            along_v = z_s * (r_dot_v + d * slices[i]["b_v"]) - z_r_dot_v
+            along_o = z_s * d * slices[i]["c_o"]
+            dist_sq = along_v * along_v + along_o * along_o
+            horizon_cos = safe_div(along_v, safe_sqrt(dist_sq))
+            # Thickness heuristic: the depth difference counts
+            # (1 + compensation) times in the falloff distance.
+            dz = z_s - z_c
+            base = safe_sqrt(dist_sq + thickness_sq * (dz * dz))
+            weight = _weights(base, radius_world, falloff_range, config.falloff)
+            weight = jnp.where(valid, weight, 0.0)
+            # Below the tangent plane is no occluder; then XeGTAO's lerp toward
+            # the tangent-plane horizon with the falloff weight.
+            horizon_cos = jnp.maximum(horizon_cos, low[p])
+            candidate = low[p] + weight * (horizon_cos - low[p])
+            # Running mellowmax: best = max so far, acc = sum exp((c - best)/tau).
+            b = jnp.maximum(best[p], candidate)
+            new_acc.append(
+                acc[p] * jnp.exp((best[p] - b) / tau) + jnp.exp((candidate - b) / tau)
+            )
+            new_best.append(b)
+        return tuple(new_best), tuple(new_acc)
+
+    # Every candidate is >= low, so (low, 0) is a neutral start.
+    # A `fori_loop` over steps with a checkpointed body, not the steps unrolled
+    # into one vectorised computation: measured at 512^2 (2-core CPU, forward /
+    # gradient w.r.t. params and depth, ms), medium 36 / 137 against 51 / 227
+    # unrolled, high 68 / 303 against 120 / 697; unrolled, XLA fuses across
+    # steps and recomputes the running maximum's inputs, and the gradient keeps
+    # every step's intermediates. (The taps-last layout, (h, w, slice, side,
+    # step), was slower still: 15x on the same arithmetic.)
+    carry = (low, tuple(jnp.zeros_like(x) for x in low))
+    best, acc = jax.lax.fori_loop(0, n_steps, jax.checkpoint(sample), carry)
+
+    # -- the arc integral (lines 25-31) ----------------------------------------
+    # Horizon angles h1 = acos(c0) (side +o) and h0 = -acos(c1), as cosines and
+    # sines. They need no clamping to the hemisphere around n (line 26): every
+    # candidate is at least the tangent-plane cosine, and so is their (soft)
+    # maximum, hence n - pi/2 <= h0 <= 0 <= h1 <= n + pi/2.
+    visible, unoccluded, horizons = [], [], []
+    for i, sl in enumerate(slices):
+        cs = []
+        for p in (i, i + n_slices):
+            soft = best[p] + tau * jnp.log(acc[p] / n_steps)
+            c = jnp.where(softness > 0, soft, best[p])
+            cs += [c, safe_sqrt(1.0 - c * c)]
+        horizons.append(cs)
+        arc = _arc(*cs, sl["n"], sl["cos_n"], sl["sin_n"])
+        visible.append(sl["proj_len"] * arc)
+        unoccluded.append(sl["proj_len"] * (sl["cos_n"] + sl["n"] * sl["sin_n"]))
+    if config.slice_normalization:
+        # Divide by the same slices' value for an unoccluded hemisphere
+        # (h = n -+ pi/2: cos n + n sin n). The plain average of the paper is
+        # exact only as slices -> infinity; the ratio is exact for any flat
+        # surface at any slice count and has the same limit.
+        visibility = safe_div(sum(visible), sum(unoccluded), fallback=1.0)
+    else:
+        visibility = sum(visible) / n_slices
+    visibility = apply_power(jnp.clip(visibility, 0.0, 1.0), params.final_power)
+    av = finish(visibility.astype(dtype), pix.sky)
+    if not config.bent_normals:
+        return av
+
+    # -- bent normal (Algorithm 2): the slice integral of the direction --------
+    bent = [jnp.zeros((h, w), dtype)] * 3
+    for sl, cs in zip(slices, horizons, strict=True):
+        t0, t1 = _bent_terms(*cs, sl["cos_n"], sl["sin_n"])
+        if config.slice_normalization:
+            # Control variate with the unoccluded hemisphere (t0 = 4/3 sin n,
+            # t1 = 2/3 cos n per slice; exact mean over slices (2/3) normal):
+            # a flat surface's bent normal is exactly its normal at any slice
+            # count.
+            t0 = t0 - (4.0 / 3.0) * sl["sin_n"]
+            t1 = t1 - (2.0 / 3.0) * sl["cos_n"]
+        bent = [
+            b + sl["proj_len"] * (t0 * oc + t1 * vc)
+            for b, oc, vc in zip(bent, sl["o"], v, strict=True)
+        ]
+    bent = [b / n_slices for b in bent]
+    if config.slice_normalization:
+        bent = [b + (2.0 / 3.0) * nc for b, nc in zip(bent, nrm, strict=True)]
+    sq = _dot(bent, bent)
+    good = (sq > TINY) & ~pix.sky
+    inv = jnp.where(good, 1.0 / jnp.sqrt(jnp.where(good, sq, 1.0)), 0.0)
+    return av, jnp.stack([b * inv for b in bent], axis=-1).astype(dtype)
+
+
+__all__ = ["QUALITY_LEVELS", "GTAOConfig", "GTAOParams", "gtao"]

@@ -1,0 +1,475 @@
+"""GTAO: analytic cases, convergence, gradients, transformations, bad input."""
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+import ssfx
+from ssfx.ao import _common as ao_common
+from ssfx.ao._gtao import (
+    QUALITY_LEVELS,
+    GTAOConfig,
+    GTAOParams,
+    _arc,
+    _atan2,
+    _bent_terms,
+    gtao,
+)
+
+from ._ao_scenes import (
+    crease_reference_av,
+    crease_scene,
+    depth_step_scene,
+    facing_plane,
+    to_float64,
+    with_view_z,
+)
+from .helpers import plane_gbuffer, raises_named, tilted_camera
+
+
+@functools.cache
+def _jit(config):
+    """`gtao` with a fixed config, compiled once per config (eager dispatch is
+    slow, and every compile costs 1-5 s: the tests share configs and sizes)."""
+    return jax.jit(lambda gb, cam, params, key=None: gtao(
+        gb, cam, params, config=config, key=key
+    ))  # fmt: skip
+
+
+HIGH = GTAOConfig()
+MEDIUM = GTAOConfig.quality("medium")
+LOW = GTAOConfig.quality("low")
+BENT = GTAOConfig.quality("medium", bent_normals=True)
+
+
+#: Small config of the float64 gradient checks.
+GRAD_CONFIG = GTAOConfig(slices=1, steps=3)
+
+
+@functools.cache
+def _value_and_grad64():
+    """`sum(u * gtao)` and its gradient w.r.t. Params and depth, float64; the
+    scene and the cotangent are arguments, so one compile serves every check."""
+
+    def loss(params, view_z, u, gb, cam):
+        av = gtao(with_view_z(gb, view_z), cam, params, config=GRAD_CONFIG)
+        return jnp.sum(u * av)
+
+    return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+
+
+def _planes():
+    """Three planes at 17x13: facing (60 and 100 degree lenses) and tilted down
+    to grazing angles with two sky rows."""
+    tilted = tilted_camera(17, 13)
+    return [facing_plane(17, 13), _wide_facing_plane(), (tilted, plane_gbuffer(
+        tilted, sky_rows=2))]  # fmt: skip
+
+
+def _wide_facing_plane(width=17, height=13):
+    """A facing plane seen with a 100-degree lens: corner pixels 51 degrees
+    off-axis, where the slices' uneven weights matter most."""
+    cam = ssfx.Camera.look_at(
+        [0.0, 0.0, -3.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+        fov_x_deg=100.0, width=width, height=height,
+    )  # fmt: skip
+    normal = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), cam.shape + (3,))
+    return cam, ssfx.GBuffer.from_view_z(cam, jnp.full(cam.shape, 3.0), normal)
+
+
+# -- the closed forms ------------------------------------------------------------
+
+
+def test_closed_forms_match_quadrature():
+    """Eq. 10 (arc) and Algorithm 2 (bent normal) against the slice integrals."""
+    for h0, h1, n in [(-1.2, 0.9, 0.3), (-0.3, 1.4, -0.5), (-0.05, 0.2, 0.1)]:
+        c0, s0 = np.cos(h1), np.sin(h1)  # side +o: h1 = acos(c0)
+        c1, s1 = np.cos(h0), -np.sin(h0)  # side -o: h0 = -acos(c1)
+        args = tuple(jnp.asarray(a) for a in (c0, s0, c1, s1))
+        weight = lambda t, n=n: np.cos(t - n) * abs(np.sin(t))  # noqa: E731
+        arc = quad(weight, h0, h1)[0]
+        along_o = quad(lambda t, wt=weight: np.sin(t) * wt(t), h0, h1)[0]
+        along_v = quad(lambda t, wt=weight: np.cos(t) * wt(t), h0, h1)[0]
+        cn, sn = jnp.asarray(np.cos(n)), jnp.asarray(np.sin(n))
+        np.testing.assert_allclose(_arc(*args, n, cn, sn), arc, atol=1e-6)
+        np.testing.assert_allclose(
+            _bent_terms(*args, cn, sn), (along_o, along_v), atol=1e-6
+        )
+    y = jnp.array([0.0, 1.0, -1.0, 0.3, -2.0, 0.0, 1e-8])
+    x = jnp.array([0.0, 1.0, -1.0, -0.7, 0.1, -3.0, 1.0])
+    np.testing.assert_allclose(_atan2(y, x)[1:], np.arctan2(y, x)[1:], atol=1e-6)
+    g = jax.grad(lambda a: jnp.sum(_atan2(a, a)))(jnp.zeros(2))
+    assert bool(jnp.all(jnp.isfinite(g)))
+
+
+# -- analytic cases --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("config", [LOW, MEDIUM, HIGH], ids=["low", "medium", "high"])
+def test_planes_are_unoccluded_everywhere_including_borders(config):
+    f = _jit(config)
+    for cam, gb in _planes():
+        av = f(gb, cam, GTAOParams(radius=1.0))
+        assert av.shape == cam.shape and av.dtype == jnp.float32
+        np.testing.assert_allclose(av, 1.0, atol=1e-3)
+        assert bool(jnp.all(av[np.asarray(gb.sky)] == 1.0)), "sky must be exactly 1"
+
+
+def test_plain_slice_average_is_biased_with_few_slices():
+    # Without the normalisation the estimator is the paper's plain average,
+    # exact only as slices -> infinity (on this plane: to 1e-3 from 9 slices);
+    # with one slice it is off by 20-40% at 51 degrees off-axis.
+    cam, gb = _wide_facing_plane()
+    params = GTAOParams(radius=1.0, final_power=1.0)
+    plain = _jit(GTAOConfig.quality("low", slice_normalization=False))
+    assert float(jnp.min(plain(gb, cam, params))) < 0.9
+    np.testing.assert_allclose(_jit(LOW)(gb, cam, params), 1.0, atol=1e-3)
+
+
+def _crease(width=47, height=35, radius=0.5):
+    """The crease, its quadrature reference, and the pixels a test may judge:
+    covered, the radius footprint on screen, at least 4 px of radius (below
+    that the few pixels of wall within the radius fall under GTAO's 1.3 px
+    minimum sample offset, a resolution limit of any screen-space method)."""
+    cam, gb, position, floor = crease_scene(width, height)
+    covered = np.asarray(~gb.sky)
+    distance = np.where(floor, position[..., 0], position[..., 1])
+    reference = np.ones(cam.shape)
+    for i, j in zip(*np.nonzero(covered), strict=True):
+        reference[i, j] = crease_reference_av(distance[i, j], radius, n=120)
+    radius_px = np.asarray(
+        ao_common.radius_to_px(radius, gb.finite_view_z(), cam.focal_px)
+    )
+    rows, cols = np.mgrid[0:height, 0:width]
+    margin = radius_px + 2
+    judged = (
+        covered
+        & (radius_px >= 4)
+        & (rows >= margin)
+        & (rows < height - margin)
+        & (cols >= margin)
+        & (cols < width - margin)
+    )
+    return cam, gb, reference, judged, distance, floor
+
+
+# Constant falloff as the reference uses it: the radius searched is exactly R
+# (multiplier 1), the ramp to 0 is 0.1% of R wide, no final power.
+_EXACT = dict(radius_multiplier=1.0, falloff_range=1e-3, final_power=1.0)
+
+
+def test_crease_matches_the_quadrature_converges_and_is_monotone():
+    """GTAO's cosine-weighted visibility is the AV integral when the horizons
+    are exact (Jimenez et al. 2016): errors shrink as slices and steps grow.
+
+    Measured at 47x35, R = 0.5 (454 judged pixels, key 0): mean absolute error
+    0.059 / 0.011 / 0.0046 and max 0.50 / 0.12 / 0.051 at (slices, steps) =
+    (1, 4) / (3, 8) / (6, 16); (12, 24) gives 0.0062 / 0.022 (another key).
+    The remaining bias is the horizon found by discrete steps, always below
+    the true one.
+    """
+    radius = 0.5
+    cam, gb, reference, judged, distance, floor = _crease(radius=radius)
+    assert judged.sum() > 400
+    params = GTAOParams(radius=radius, **_EXACT)
+    errors = []
+    for slices, steps in [(1, 4), (3, 8), (6, 16)]:
+        av = np.asarray(_jit(GTAOConfig(slices=slices, steps=steps))(gb, cam, params))
+        errors.append(np.abs(av - reference)[judged])
+    mean = [float(e.mean()) for e in errors]
+    assert mean[0] > mean[1] > mean[2], mean
+    assert mean[2] < 0.006 and float(errors[2].max()) < 0.06, mean
+    # Monotone in the distance to the crease (floor pixels at least 10% of R
+    # apart; the per-pixel slice rotation leaves ~2e-3 of noise here).
+    sel = judged & floor
+    order = np.argsort(distance[sel])
+    d, a = distance[sel][order], av[sel][order]
+    later = (d[None, :] - d[:, None]) > 0.1 * radius
+    worst = float(np.max(np.where(later, a[:, None] - a[None, :], -np.inf)))
+    assert worst < 5e-3, worst
+    assert a[0] < 0.6 and a[-1] > 0.99
+
+
+def test_soft_horizon_tends_to_the_hard_maximum_and_spreads_gradients():
+    cam, gb, _, _ = crease_scene(17, 13)
+    f = _jit(HIGH)
+    hard = f(gb, cam, GTAOParams(radius=0.6))
+    gaps = []
+    for softness in (1e-1, 1e-2, 1e-3, 1e-4):
+        soft = f(gb, cam, GTAOParams(radius=0.6, softness=softness))
+        gaps.append(float(jnp.max(jnp.abs(soft - hard))))
+        # Mellowmax never exceeds the maximum: a soft horizon is lower.
+        assert bool(jnp.all(soft >= hard - 1e-6))
+    assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 1e-3, gaps
+    assert gaps[0] > 1e-2
+
+
+def test_off_screen_samples_are_dropped_not_clamped():
+    # A facing plane with a huge radius: every pixel's search leaves the
+    # screen, and clamped reads would still be plane (harmless); a step in
+    # depth at the left border would, clamped, be repeated beyond the edge.
+    f = _jit(HIGH)
+    cam, gb = facing_plane(17, 13)
+    np.testing.assert_allclose(f(gb, cam, GTAOParams(radius=100.0)), 1.0, atol=1e-3)
+    cam, gb = depth_step_scene(17, 13)
+    av = f(gb, cam, GTAOParams(radius=1.0))
+    np.testing.assert_allclose(av[:, 0], av[:, 1], atol=0.05)
+
+
+def test_falloff_kinds_and_thickness_order_the_occlusion():
+    cam, gb, _, _ = crease_scene(17, 13)
+    params = GTAOParams(radius=0.6, radius_multiplier=1.0, falloff_range=1e-3)
+    av = {
+        kind: _jit(
+            LOW if kind == "constant" else GTAOConfig.quality("low", falloff=kind)
+        )(gb, cam, params)  # fmt: skip
+        for kind in ao_common.FALLOFFS
+    }
+    # W(t) is largest for the constant falloff, and XeGTAO's lerp is monotone
+    # in the weight: constant visibility is the lowest.
+    for kind in ("linear", "smooth"):
+        assert bool(jnp.all(av["constant"] <= av[kind] + 1e-6)), kind
+        assert float(jnp.mean(av[kind] - av["constant"])) > 1e-3, kind
+    thick = _jit(LOW)(
+        gb, cam, eqx.tree_at(lambda p: p.thin_occluder_compensation, params, 1.0)
+    )
+    assert bool(jnp.all(thick >= av["constant"] - 1e-6))
+    assert float(jnp.mean(thick - av["constant"])) > 1e-3
+
+
+# -- gradients -------------------------------------------------------------------
+
+
+_FIELDS = (
+    "radius",
+    "radius_multiplier",
+    "falloff_range",
+    "sample_distribution_power",
+    "thin_occluder_compensation",
+    "final_power",
+    "softness",
+    "depth_bias",
+)
+
+
+def test_gradients_match_finite_differences_float64():
+    """Every Params field and the depth map against central differences."""
+    with jax.enable_x64(True):
+        cam, gb, position, floor = crease_scene(17, 13)
+        cam, gb = to_float64(cam), to_float64(gb)
+        params = to_float64(
+            GTAOParams(
+                radius=0.8,
+                thin_occluder_compensation=0.3,
+                softness=0.05,
+                depth_bias=1e-3,
+            )
+        )
+        rng = np.random.default_rng(0)
+        u = jnp.asarray(rng.standard_normal(cam.shape))
+        z = gb.finite_view_z()
+        run = _value_and_grad64()
+        _, (g_params, g_z) = run(params, z, u, gb, cam)
+        eps = 1e-6
+
+        def agree(ad, plus, minus, what):
+            fd = (float(plus[0]) - float(minus[0])) / (2 * eps)
+            tol = 1e-7 + 1e-4 * max(abs(fd), abs(float(ad)))
+            assert abs(fd - float(ad)) <= tol, f"{what}: grad {float(ad)}, FD {fd}"
+            return fd
+
+        fds = []
+        for name in _FIELDS:
+            value = getattr(params, name)
+            shifted = [eqx.tree_at(lambda p, n=name: getattr(p, n), params, value + d)
+                       for d in (eps, -eps)]  # fmt: skip
+            fds.append(agree(getattr(g_params, name), run(shifted[0], z, u, gb, cam),
+                             run(shifted[1], z, u, gb, cam), name))  # fmt: skip
+        assert all(abs(fd) > 1e-4 for fd in fds), fds
+        for _ in range(3):
+            v = jnp.asarray(rng.standard_normal(z.shape))
+            v = v / jnp.linalg.norm(v)
+            agree(jnp.vdot(g_z, v), run(params, z + eps * v, u, gb, cam),
+                  run(params, z - eps * v, u, gb, cam), "view_z")  # fmt: skip
+
+        # The soft horizon sends gradient to every occluder, the hard one to
+        # the highest only: the depths reached from the pixels next to the
+        # crease (20 with the hard maximum, 28 with softness 0.05).
+        distance = np.where(floor, position[..., 0], position[..., 1])
+        near = jnp.asarray(np.asarray(~gb.sky) & (distance < 0.1), jnp.float64)
+        hard = eqx.tree_at(lambda p: p.softness, params, jnp.float64(0.0))
+        reached = [
+            int(jnp.sum(run(p, z, near, gb, cam)[1][1] != 0)) for p in (hard, params)
+        ]
+        assert reached[1] > 1.25 * reached[0], reached
+
+
+def _hostile(width=17, height=13):
+    """Sky, depth jumps of 1e4, zero normals, NaN and non-positive depth."""
+    cam, gb, _, _ = crease_scene(width, height)
+    rng = np.random.default_rng(3)
+    z = np.array(gb.view_z)
+    z[rng.random(z.shape) < 0.2] *= 1e4
+    z[0, :] = np.inf
+    z[1, 1] = np.nan
+    z[2, 2] = -1.0
+    normal = np.array(gb.normal)
+    normal[rng.random(z.shape) < 0.2] = 0.0
+    return cam, ssfx.GBuffer.from_view_z(cam, jnp.asarray(z), jnp.asarray(normal))
+
+
+def test_hostile_gbuffers_give_finite_values_and_gradients():
+    cam, gb = _hostile()
+    av, bent = _jit(BENT)(gb, cam, GTAOParams(softness=0.02))
+    assert bool(jnp.all(jnp.isfinite(av))) and bool(jnp.all(jnp.isfinite(bent)))
+    assert bool(jnp.all((av >= 0) & (av <= 1)))
+    assert bool(jnp.all(av[np.asarray(gb.sky)] == 1.0))
+    params = GTAOParams(softness=0.02, thin_occluder_compensation=0.5)
+    with jax.enable_x64(True):
+        cam64, gb64, p64 = to_float64((cam, gb, params))
+        u = jnp.ones(cam.shape, jnp.float64)
+        grads = _value_and_grad64()(p64, gb64.finite_view_z(), u, gb64, cam64)[1]
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    # 1x1: every sample is off-screen; the pixel is open.
+    cam, gb, _, _ = crease_scene(1, 1)
+
+    def loss(p, z):
+        av = gtao(with_view_z(gb, z), cam, p, config=LOW)
+        return jnp.sum(av), av
+
+    (_, av), grads = jax.jit(jax.value_and_grad(loss, (0, 1), has_aux=True))(
+        params, gb.finite_view_z()
+    )
+    np.testing.assert_allclose(av, 1.0, atol=1e-6)
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+# -- transformations -------------------------------------------------------------
+
+
+def test_jit_matches_eager_and_vmap_matches_loop():
+    cam, gb = depth_step_scene(17, 13)
+    params = GTAOParams(radius=0.7, softness=0.01)
+    run = _jit(LOW)
+    np.testing.assert_allclose(
+        run(gb, cam, params), gtao(gb, cam, params, config=LOW), atol=1e-6
+    )
+    # vmap over depth, Params (built leaf-wise: a Params is unbatched) and keys.
+    depths = jnp.stack([gb.view_z, gb.view_z * 1.1, gb.view_z[:, ::-1]])
+    others = [params, GTAOParams(radius=1.3, final_power=1.0), GTAOParams()]
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *others)
+    keys = jax.random.split(jax.random.key(1), 3)
+    batch = jax.jit(jax.vmap(lambda z, p, k: gtao(
+        with_view_z(gb, z), cam, p, config=LOW, key=k
+    )))  # fmt: skip
+    out = batch(depths, stacked, keys)
+    for z, p, k, o in zip(depths, others, keys, out, strict=True):
+        np.testing.assert_allclose(run(with_view_z(gb, z), cam, p, k), o, atol=1e-6)
+
+
+def test_new_params_never_recompile_and_keys_are_deterministic():
+    cam, gb = depth_step_scene(17, 13)
+    run = _jit(LOW)
+    key = jax.random.key(7)
+    a = run(gb, cam, GTAOParams(), key)
+    compiled = run._cache_size()
+    run(gb, cam, GTAOParams(radius=0.3, softness=0.1, final_power=1), key)
+    run(gb, cam, GTAOParams(radius=np.float32(0.2), depth_bias=jnp.float32(0)), key)
+    assert run._cache_size() == compiled
+    np.testing.assert_array_equal(a, run(gb, cam, GTAOParams(), key))
+    assert not np.array_equal(a, run(gb, cam, GTAOParams(), jax.random.key(8)))
+    # key=None is the documented fixed key, jax.random.key(0).
+    np.testing.assert_array_equal(
+        run(gb, cam, GTAOParams()), run(gb, cam, GTAOParams(), jax.random.key(0))
+    )
+
+
+def test_bent_normals_are_unit_and_equal_the_normal_on_planes():
+    run = _jit(BENT)
+    for cam, gb in _planes():
+        av, bent = run(gb, cam, GTAOParams(radius=1.0))
+        np.testing.assert_allclose(av, 1.0, atol=1e-3)
+        covered = np.asarray(~gb.sky)
+        norm = jnp.linalg.norm(bent, axis=-1)
+        np.testing.assert_allclose(norm[covered], 1.0, rtol=1e-5)
+        np.testing.assert_allclose(
+            bent[covered], gb.view_normal(cam)[covered], atol=1e-4
+        )
+        assert bool(jnp.all(bent[~covered] == 0.0))
+    # Near the crease the bent normal leans away from the other plane: floor
+    # points toward +x (away from the wall), wall points toward +y.
+    cam, gb, position, floor = crease_scene(17, 13)
+    _, bent = run(gb, cam, GTAOParams(radius=0.6))
+    world = np.asarray(bent) @ np.asarray(cam.world_to_camera[:3, :3])
+    covered = np.asarray(~gb.sky)
+    near_floor = floor & covered & (position[..., 0] < 0.2)
+    near_wall = ~floor & covered & (position[..., 1] < 0.2)
+    assert near_floor.sum() > 3 and near_wall.sum() > 3
+    assert np.mean(world[near_floor][:, 0]) > 0.1
+    assert np.mean(world[near_wall][:, 1]) > 0.1
+
+
+# -- configuration and bad input -------------------------------------------------
+
+
+def test_quality_levels_are_xegtao_s():
+    presets = {k: GTAOConfig.quality(k) for k in QUALITY_LEVELS}
+    expected = {"low": (1, 2), "medium": (2, 2), "high": (3, 3), "ultra": (9, 3)}
+    assert {k: (c.slices, c.steps) for k, c in presets.items()} == expected
+    assert GTAOConfig() == GTAOConfig.quality("high")
+    p = GTAOParams()
+    assert (float(p.radius_multiplier), float(p.falloff_range)) == pytest.approx(
+        (1.457, 0.615)
+    )
+    assert (float(p.sample_distribution_power), float(p.final_power)) == (
+        pytest.approx(2.0),
+        pytest.approx(2.2),
+    )
+
+
+def test_bad_arguments_name_the_argument():
+    cam, gb = facing_plane(9, 7)
+    params = GTAOParams()
+    for name, bad in [
+        ("slices", dict(slices=0)),
+        ("steps", dict(steps=2.5)),
+        ("falloff", dict(falloff="cubic")),
+        ("bent_normals", dict(bent_normals=1)),
+    ]:
+        with raises_named(name):
+            GTAOConfig(**bad)
+    with raises_named("level"):
+        GTAOConfig.quality("extreme")
+    for name, value in [
+        ("radius", -1.0),
+        ("radius_multiplier", 0.0),
+        ("falloff_range", 1.5),
+        ("sample_distribution_power", 0.0),
+        ("thin_occluder_compensation", -0.1),
+        ("final_power", np.nan),
+        ("softness", -1e-3),
+        ("depth_bias", 1.0),
+    ]:
+        with raises_named(name):
+            GTAOParams(**{name: value})
+    with raises_named("radius"):
+        GTAOParams(radius=jnp.ones(2))
+    with raises_named("gbuffer"):
+        gtao(gb, facing_plane(8, 7)[0], params)
+    with raises_named("params"):
+        gtao(gb, cam, {"radius": 1.0})
+    with raises_named("config"):
+        gtao(gb, cam, params, config=ssfx.ao.HBAOConfig())
+    with raises_named("key"):
+        gtao(gb, cam, params, key=jax.random.split(jax.random.key(0), 2))
+    # Values that arrive traced are checked at run time, naming the field.
+    bad = eqx.tree_at(lambda p: p.radius, params, jnp.float32(-1.0))
+    with pytest.raises(Exception, match="radius"):
+        jax.block_until_ready(_jit(HIGH)(*facing_plane(17, 13)[::-1], bad))

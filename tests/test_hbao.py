@@ -1,0 +1,232 @@
+"""HBAO: analytic cases, convergence, gradients, transformations, bad input."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ssfx
+from ssfx.ao import HBAOConfig, HBAOParams, _common as ao_common, hbao
+
+from ._ao_scenes import (
+    check_gradients,
+    crease_reference_av,
+    crease_scene,
+    depth_step_scene,
+    facing_plane,
+    to_float64,
+    with_view_z,
+)
+from .helpers import plane_gbuffer, raises_named, tilted_camera
+
+
+def _jit(config):
+    """`hbao` with a fixed config, compiled (eager dispatch is slow in tests)."""
+    return jax.jit(lambda gb, cam, params, key=None: hbao(
+        gb, cam, params, config=config, key=key
+    ))  # fmt: skip
+
+
+# -- analytic cases -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("angle_bias", [0.0, 0.1])
+def test_planes_are_unoccluded_everywhere_including_borders(angle_bias):
+    f = _jit(HBAOConfig(directions=8, steps=4))
+    params = HBAOParams(radius=1.0, angle_bias=angle_bias)
+    cam, gb = facing_plane(17, 13)
+    av = f(gb, cam, params)
+    assert av.shape == (13, 17)
+    np.testing.assert_allclose(av, 1.0, atol=1e-3)
+    # Tilted plane down to grazing angles (exact: the tangent is taken in each
+    # sample's own slice), with sky rows above it.
+    cam = tilted_camera(17, 13)
+    gb = plane_gbuffer(cam, sky_rows=2)
+    av = f(gb, cam, params)
+    np.testing.assert_allclose(av, 1.0, atol=1e-3)
+    assert bool(jnp.all(av[:2] == 1.0)), "sky pixels must be exactly 1"
+
+
+# Bavoil's HBAO integrates uniform solid angle about the view direction, not the
+# cosine to the normal of the AV definition, so it is approximate by design.
+# Against the quadrature (constant falloff, R = 0.6, floor points 0.06 to 0.9
+# from the wall, 47x35, mean of four keys) the measured max error is 0.04.
+CREASE_TOLERANCE = 0.08
+
+
+def test_crease_matches_the_quadrature_and_is_monotone():
+    cam, gb, position, floor = crease_scene()
+    radius, row = 0.6, 24
+    cols = np.where(floor[row])[0]
+    distance = position[row, cols, 0]
+    near = distance < 0.95
+    cols, distance = cols[near], distance[near]
+    reference = np.array([crease_reference_av(d, radius) for d in distance])
+    f = _jit(HBAOConfig(directions=8, steps=6, falloff="constant"))
+    params = HBAOParams(radius=radius, angle_bias=0.0)
+    av = np.mean(
+        [
+            np.asarray(f(gb, cam, params, jax.random.key(s)))[row, cols]
+            for s in range(4)
+        ],
+        0,
+    )
+    assert np.abs(av - reference).max() < CREASE_TOLERANCE, (av, reference)
+    assert np.all(np.diff(av) <= 2e-3), av
+    assert av[-1] < 0.7 and av[0] > 0.99
+
+
+def test_estimates_converge_as_directions_grow():
+    cam, gb, _, floor = crease_scene(31, 23)
+    keys = [jax.random.key(s) for s in range(6)]
+
+    def spread(directions):
+        f = _jit(HBAOConfig(directions=directions, steps=4, blur_passes=0))
+        runs = np.stack(
+            [np.asarray(f(gb, cam, HBAOParams(radius=0.6), k)) for k in keys]
+        )
+        return runs.std(0)[floor].mean()
+
+    few, many = spread(2), spread(16)
+    assert many < 0.6 * few, (few, many)
+
+
+# -- gradients ------------------------------------------------------------------
+
+_FIELDS = ("radius", "angle_bias", "power", "softness", "blur_depth_sigma")
+
+
+def test_gradients_match_finite_differences_in_float64():
+    with jax.enable_x64(True):
+        cam, gb, _, _ = crease_scene(13, 11)
+        cam, gb = to_float64(cam), to_float64(gb)
+        # Constant falloff: the smooth range cut (softness) is in play.
+        config = HBAOConfig(directions=3, steps=3, falloff="constant")
+        params = to_float64(
+            HBAOParams(radius=0.9, angle_bias=0.05, power=1.3, softness=0.05)
+        )
+        view_z = jnp.where(gb.sky, 3.0, gb.view_z)
+        check_gradients(
+            lambda p, z: hbao(with_view_z(gb, z), cam, p, config=config),
+            params,
+            view_z,
+            fields=_FIELDS,
+        )
+
+
+def _hostile(width, height):
+    cam = tilted_camera(width, height)
+    rng = np.random.default_rng(1)
+    view_z = rng.uniform(2.0, 6.0, (height, width)).astype(np.float32)
+    view_z[::3, ::2] = 1e4  # depth steps of 1e4
+    view_z[0, :] = np.inf  # sky
+    normal = rng.standard_normal((height, width, 3)).astype(np.float32)
+    normal[1::2, ::3] = 0.0  # zero normals
+    gb = ssfx.GBuffer.from_view_z(cam, view_z, normal)
+    gb = eqx.tree_at(
+        lambda g: g.normal, gb, jnp.asarray(normal * (view_z < 1e30)[..., None])
+    )
+    return cam, gb
+
+
+@pytest.mark.parametrize("size", [(1, 1), (9, 7)])
+def test_hostile_gbuffers_give_finite_values_and_gradients(size):
+    cam, gb = _hostile(*size)
+    config = HBAOConfig(directions=4, steps=3, falloff="constant")
+
+    def loss(params, view_z):
+        av = hbao(with_view_z(gb, view_z), cam, params, config=config)
+        return jnp.sum(av), av
+
+    grad = jax.jit(jax.grad(loss, argnums=(0, 1), has_aux=True))
+    (g_params, g_z), av = grad(HBAOParams(), gb.view_z)
+    assert bool(jnp.all(jnp.isfinite(av))) and bool(jnp.all((av >= 0) & (av <= 1)))
+    for leaf in jax.tree_util.tree_leaves((g_params, g_z)):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+def test_all_directions_off_screen_reads_one():
+    cam, gb = facing_plane(1, 1)
+    av = _jit(HBAOConfig(directions=4, steps=2))(gb, cam, HBAOParams(radius=50.0))
+    np.testing.assert_array_equal(av, 1.0)
+
+
+def test_hard_test_limit_on_a_depth_step(monkeypatch):
+    cam, gb = depth_step_scene()
+    config = HBAOConfig(directions=4, steps=4, falloff="constant", blur_passes=0)
+    f = _jit(config)
+    soft = [f(gb, cam, HBAOParams(radius=0.8, softness=s)) for s in (3e-2, 3e-3, 1e-9)]
+
+    def hard_step(x, softness):
+        return jnp.where(jnp.asarray(x) > 0, 1.0, 0.0)
+
+    monkeypatch.setattr(ao_common, "smooth_step", hard_step)
+    hard = _jit(config)(gb, cam, HBAOParams(radius=0.8, softness=1e-9))
+    assert float(jnp.min(hard)) < 0.9, "the step must occlude something"
+    errors = [float(jnp.max(jnp.abs(s - hard))) for s in soft]
+    assert errors[2] < 1e-6, errors
+    assert errors[0] >= errors[1] >= errors[2], errors
+
+
+# -- transformations and randomness ----------------------------------------------
+
+
+def test_jit_vmap_no_recompile_and_keys():
+    cam, gb = depth_step_scene()
+    config = HBAOConfig(directions=4, steps=3)
+    params = HBAOParams(radius=0.8)
+    eager = hbao(gb, cam, params, config=config)
+    traces = []
+
+    @jax.jit
+    def f(gb, cam, params, key):
+        traces.append(1)
+        return hbao(gb, cam, params, config=config, key=key)
+
+    key = ao_common.default_key()
+    np.testing.assert_allclose(f(gb, cam, params, key), eager, atol=1e-6)
+    f(gb, cam, HBAOParams(radius=0.7, angle_bias=0.2, power=2.0), key)
+    assert len(traces) == 1, "new Params values must not recompile"
+    a = f(gb, cam, params, jax.random.key(3))
+    b = f(gb, cam, params, jax.random.key(3))
+    c = f(gb, cam, params, jax.random.key(4))
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-4
+    cam2, gb2 = depth_step_scene(near=1.5, far=2.9)
+    gbs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), gb, gb2)
+    cams = jax.tree_util.tree_map(lambda *x: jnp.stack(x), cam, cam2)
+    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
+    batched = jax.jit(
+        jax.vmap(lambda g, c, k: hbao(g, c, params, config=config, key=k))
+    )(gbs, cams, keys)
+    for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
+        np.testing.assert_allclose(batched[i], f(g, c, params, keys[i]), atol=1e-6)
+
+
+# -- bad input ------------------------------------------------------------------
+
+
+def test_bad_input_names_the_argument():
+    cam, gb = facing_plane(9, 7)
+    other, _ = facing_plane(8, 7)
+    with raises_named("gbuffer"):
+        hbao(gb, other, HBAOParams())
+    with raises_named("directions"):
+        HBAOConfig(directions=-2)
+    with raises_named("directions"):
+        HBAOConfig(directions=0)
+    with raises_named("steps"):
+        HBAOConfig(steps=-1)
+    with raises_named("falloff"):
+        HBAOConfig(falloff="quadratic")
+    with raises_named("blur_passes"):
+        HBAOConfig(blur_passes=-1)
+    with raises_named("angle_bias"):
+        HBAOParams(angle_bias=jnp.zeros(2))
+    with raises_named("config"):
+        hbao(gb, cam, HBAOParams(), config=8)
+    with pytest.raises(Exception, match="radius"):
+        jax.block_until_ready(hbao(gb, cam, HBAOParams(radius=0.0)))
+    with pytest.raises(Exception, match="power"):
+        jax.block_until_ready(hbao(gb, cam, HBAOParams(power=-1.0)))

@@ -1,0 +1,249 @@
+"""SSAO: analytic cases, convergence, gradients, transformations, bad input."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ssfx
+from ssfx.ao import SSAOConfig, SSAOParams, _common as ao_common, ssao
+
+from ._ao_scenes import (
+    check_gradients,
+    crease_reference_av,
+    crease_scene,
+    depth_step_scene,
+    facing_plane,
+    to_float64,
+    with_view_z,
+)
+from .helpers import plane_gbuffer, raises_named, tilted_camera
+
+VARIANTS = ("hemisphere", "sphere")
+
+
+def _jit(config):
+    """`ssao` with a fixed config, compiled (eager dispatch is slow in tests)."""
+    return jax.jit(lambda gb, cam, params, key=None: ssao(
+        gb, cam, params, config=config, key=key
+    ))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def crease():
+    return crease_scene()
+
+
+# -- analytic cases -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_planes_are_unoccluded_everywhere_including_borders(variant):
+    f = _jit(SSAOConfig(samples=16, variant=variant))
+    cam, gb = facing_plane(17, 13)
+    av = f(gb, cam, SSAOParams(radius=1.0))
+    assert av.shape == (13, 17)
+    np.testing.assert_allclose(av, 1.0, atol=1e-3)
+    # Tilted plane, seen down to grazing angles, with sky rows above it.
+    cam = tilted_camera(17, 13)
+    gb = plane_gbuffer(cam, sky_rows=2)
+    av = f(gb, cam, SSAOParams(radius=0.5))
+    np.testing.assert_allclose(av, 1.0, atol=1e-3)
+    assert bool(jnp.all(av[:2] == 1.0)), "sky pixels must be exactly 1"
+
+
+# Screen-space tolerance against the quadrature of the AV definition (constant
+# falloff, R = 0.6, floor points 0.06 to 0.9 from the wall, 47x35 image, mean of
+# four keys). The hemisphere estimator is unbiased for this height field up to
+# the depth buffer's discretisation and the blur, which mixes floor and wall
+# pixels of similar depth (measured max error 0.056); the sphere variant is
+# Crysis's (measured 0.046).
+CREASE_TOLERANCE = {"hemisphere": 0.08, "sphere": 0.08}
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_crease_matches_the_quadrature_and_is_monotone(crease, variant):
+    cam, gb, position, floor = crease
+    radius, row = 0.6, 24
+    cols = np.where(floor[row])[0]
+    distance = position[row, cols, 0]
+    near = distance < 0.95
+    cols, distance = cols[near], distance[near]
+    reference = np.array([crease_reference_av(d, radius) for d in distance])
+    config = SSAOConfig(samples=32, variant=variant, falloff="constant")
+    f = jax.jit(
+        lambda k: ssao(gb, cam, SSAOParams(radius=radius), config=config, key=k)
+    )
+    av = np.mean([np.asarray(f(jax.random.key(s)))[row, cols] for s in range(4)], 0)
+    err = np.abs(av - reference)
+    assert err.max() < CREASE_TOLERANCE[variant], (av, reference)
+    # Closer to the wall is darker (cols run toward the wall).
+    assert np.all(np.diff(av) <= 2e-3), av
+    assert av[-1] < 0.7 and av[0] > 0.99
+
+
+def test_estimates_converge_as_samples_grow(crease):
+    cam, gb, _, floor = crease
+    keys = [jax.random.key(s) for s in range(6)]
+
+    def spread(samples):
+        config = SSAOConfig(samples=samples, blur_passes=0, falloff="linear")
+        f = jax.jit(
+            lambda k: ssao(gb, cam, SSAOParams(radius=0.6), config=config, key=k)
+        )
+        runs = np.stack([np.asarray(f(k)) for k in keys])
+        return runs.std(0)[floor].mean()
+
+    few, many = spread(4), spread(32)
+    assert many < 0.6 * few, (few, many)
+
+
+# -- gradients ------------------------------------------------------------------
+
+_FIELDS = ("radius", "bias", "intensity", "softness", "blur_depth_sigma")
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_gradients_match_finite_differences_in_float64(variant):
+    with jax.enable_x64(True):
+        cam, gb, _, _ = crease_scene(13, 11)
+        cam, gb = to_float64(cam), to_float64(gb)
+        config = SSAOConfig(samples=6, variant=variant)
+        params = to_float64(
+            SSAOParams(radius=0.9, bias=0.02, softness=0.05, intensity=0.8)
+        )
+        # Sky pixels get a finite stand-in depth, as a fitted depth would.
+        view_z = jnp.where(gb.sky, 3.0, gb.view_z)
+        check_gradients(
+            lambda p, z: ssao(with_view_z(gb, z), cam, p, config=config),
+            params,
+            view_z,
+            fields=_FIELDS,
+        )
+
+
+def _hostile(width, height):
+    cam = tilted_camera(width, height)
+    rng = np.random.default_rng(1)
+    view_z = rng.uniform(2.0, 6.0, (height, width)).astype(np.float32)
+    view_z[::3, ::2] = 1e4  # depth steps of 1e4
+    view_z[0, :] = np.inf  # sky
+    normal = rng.standard_normal((height, width, 3)).astype(np.float32)
+    normal[1::2, ::3] = 0.0  # zero normals
+    gb = ssfx.GBuffer.from_view_z(cam, view_z, normal)
+    # from_view_z normalises; put the zeros back as a G-buffer might hold them.
+    gb = eqx.tree_at(
+        lambda g: g.normal, gb, jnp.asarray(normal * (view_z < 1e30)[..., None])
+    )
+    return cam, gb
+
+
+@pytest.mark.parametrize("size", [(1, 1), (9, 7)])
+def test_hostile_gbuffers_give_finite_values_and_gradients(size):
+    cam, gb = _hostile(*size)
+    config = SSAOConfig(samples=4, variant="hemisphere")
+
+    def loss(params, view_z):
+        av = ssao(with_view_z(gb, view_z), cam, params, config=config)
+        return jnp.sum(av), av
+
+    grad = jax.jit(jax.grad(loss, argnums=(0, 1), has_aux=True))
+    (g_params, g_z), av = grad(SSAOParams(), gb.view_z)
+    assert bool(jnp.all(jnp.isfinite(av))) and bool(jnp.all((av >= 0) & (av <= 1)))
+    for leaf in jax.tree_util.tree_leaves((g_params, g_z)):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+def test_all_samples_off_screen_reads_one():
+    cam, gb = facing_plane(1, 1)
+    # A one-pixel image: every sample leaves the pixel, so none survives.
+    av = _jit(SSAOConfig(samples=8))(gb, cam, SSAOParams(radius=50.0))
+    np.testing.assert_array_equal(av, 1.0)
+
+
+def test_hard_test_limit_on_a_depth_step(monkeypatch):
+    cam, gb = depth_step_scene()
+    config = SSAOConfig(samples=8, blur_passes=0, falloff="linear")
+    f = _jit(config)
+    soft = [f(gb, cam, SSAOParams(radius=0.8, softness=s)) for s in (1e-2, 1e-3, 1e-9)]
+
+    def hard_step(x, softness):
+        return jnp.where(jnp.asarray(x) > 0, 1.0, 0.0)
+
+    monkeypatch.setattr(ao_common, "smooth_step", hard_step)
+    hard = _jit(config)(gb, cam, SSAOParams(radius=0.8, softness=1e-9))
+    assert float(jnp.min(hard)) < 0.9, "the step must occlude something"
+    errors = [float(jnp.max(jnp.abs(s - hard))) for s in soft]
+    assert errors[2] < 1e-6, errors
+    assert errors[0] >= errors[1] >= errors[2], errors
+
+
+# -- transformations and randomness ----------------------------------------------
+
+
+def test_jit_vmap_no_recompile_and_keys():
+    cam, gb = depth_step_scene()
+    config = SSAOConfig(samples=8)
+    params = SSAOParams(radius=0.8)
+    eager = ssao(gb, cam, params, config=config)
+    traces = []
+
+    @jax.jit
+    def f(gb, cam, params, key):
+        traces.append(1)
+        return ssao(gb, cam, params, config=config, key=key)
+
+    key = ao_common.default_key()
+    np.testing.assert_allclose(f(gb, cam, params, key), eager, atol=1e-6)
+    f(gb, cam, SSAOParams(radius=0.7, bias=0.02, softness=0.01), key)
+    assert len(traces) == 1, "new Params values must not recompile"
+    # Same key, same bits; other keys, other noise.
+    a = f(gb, cam, params, jax.random.key(3))
+    b = f(gb, cam, params, jax.random.key(3))
+    c = f(gb, cam, params, jax.random.key(4))
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-4
+    # vmap over frames (G-buffers, cameras and keys) equals a loop.
+    cam2, gb2 = depth_step_scene(near=1.5, far=2.9)
+    gbs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), gb, gb2)
+    cams = jax.tree_util.tree_map(lambda *x: jnp.stack(x), cam, cam2)
+    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
+    batched = jax.vmap(lambda g, c, k: ssao(g, c, params, config=config, key=k))(
+        gbs, cams, keys
+    )
+    for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
+        one = f(g, c, params, keys[i])
+        np.testing.assert_allclose(batched[i], one, atol=1e-6)
+
+
+# -- bad input ------------------------------------------------------------------
+
+
+def test_bad_input_names_the_argument():
+    cam, gb = facing_plane(9, 7)
+    other, _ = facing_plane(8, 7)
+    with raises_named("gbuffer"):
+        ssao(gb, other, SSAOParams())
+    with raises_named("samples"):
+        SSAOConfig(samples=-1)
+    with raises_named("samples"):
+        SSAOConfig(samples=0)
+    with raises_named("samples"):
+        SSAOConfig(samples=5, variant="sphere")
+    with raises_named("variant"):
+        SSAOConfig(variant="cube")
+    with raises_named("falloff"):
+        SSAOConfig(falloff="cubic")
+    with raises_named("blur_passes"):
+        SSAOConfig(blur_passes=-1)
+    with raises_named("blur_radius"):
+        SSAOConfig(blur_radius=1.5)
+    with raises_named("radius"):
+        SSAOParams(radius=jnp.ones(3))
+    with raises_named("config"):
+        ssao(gb, cam, SSAOParams(), config="hemisphere")
+    with pytest.raises(Exception, match="radius"):
+        jax.block_until_ready(ssao(gb, cam, SSAOParams(radius=-1.0)))
+    with pytest.raises(Exception, match="softness"):
+        jax.block_until_ready(ssao(gb, cam, SSAOParams(softness=-1.0)))
