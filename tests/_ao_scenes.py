@@ -70,13 +70,30 @@ def crease_reference_av(distance: float, radius: float, n: int = 300) -> float:
     return float(1.0 - np.sum(hit * np.cos(th) * d_omega) / np.pi)
 
 
-def depth_step_scene(width=15, height=11, *, near=2.0, far=2.6):
+def depth_step_scene(width=17, height=13, *, near=2.0, far=2.6):
     """A facing plane with a step in depth in the middle column (an occluder)."""
     cam, _ = facing_plane(width, height)
     view_z = np.full(cam.shape, far, np.float32)
     view_z[:, : width // 2] = near
     normal = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), cam.shape + (3,))
     return cam, ssfx.GBuffer.from_view_z(cam, jnp.asarray(view_z), normal)
+
+
+def hostile_scene(width, height):
+    """Sky, depth steps of 1e4, zero normals and random normals on a tilted view."""
+    from .helpers import tilted_camera
+
+    cam = tilted_camera(width, height)
+    rng = np.random.default_rng(1)
+    view_z = rng.uniform(2.0, 6.0, (height, width)).astype(np.float32)
+    view_z[::3, ::2] = 1e4  # depth steps of 1e4
+    view_z[0, :] = np.inf  # sky
+    normal = rng.standard_normal((height, width, 3)).astype(np.float32)
+    normal[1::2, ::3] = 0.0  # zero normals
+    gb = ssfx.GBuffer.from_view_z(cam, view_z, normal)
+    # from_view_z normalises; put the zeros back as a G-buffer might hold them.
+    zeroed = jnp.asarray(normal * (view_z < 1e30)[..., None])
+    return cam, eqx.tree_at(lambda g: g.normal, gb, zeroed)
 
 
 def to_float64(tree):

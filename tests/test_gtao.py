@@ -31,12 +31,21 @@ from ._ao_scenes import (
 )
 from .helpers import plane_gbuffer, raises_named, tilted_camera
 
+#: Compiles dominate this file's run time (1-3 s a forward pass, 5-10 s a
+#: gradient at the default XLA:CPU optimisation level); level 0 halves them and
+#: the tests check values, not speed.
+_FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def _compile(f):
+    return jax.jit(f, compiler_options=_FAST_COMPILE)
+
 
 @functools.cache
 def _jit(config):
     """`gtao` with a fixed config, compiled once per config (eager dispatch is
-    slow, and every compile costs 1-5 s: the tests share configs and sizes)."""
-    return jax.jit(lambda gb, cam, params, key=None: gtao(
+    slow, and so are compiles: the tests share configs and image sizes)."""
+    return _compile(lambda gb, cam, params, key=None: gtao(
         gb, cam, params, config=config, key=key
     ))  # fmt: skip
 
@@ -60,7 +69,7 @@ def _value_and_grad64():
         av = gtao(with_view_z(gb, view_z), cam, params, config=GRAD_CONFIG)
         return jnp.sum(u * av)
 
-    return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    return _compile(jax.value_and_grad(loss, argnums=(0, 1)))
 
 
 def _planes():
@@ -131,17 +140,23 @@ def test_plain_slice_average_is_biased_with_few_slices():
     np.testing.assert_allclose(_jit(LOW)(gb, cam, params), 1.0, atol=1e-3)
 
 
+def _crease_av(distance, radius):
+    """Closed form of the crease's AV (constant falloff): the cosine-weighted
+    measure of a set of directions is the area of its projection onto the
+    tangent disk, here the circular segment beyond `c = distance / radius`."""
+    c = np.clip(np.asarray(distance) / radius, 0.0, 1.0)
+    return 1.0 - (np.arccos(c) - c * np.sqrt(1.0 - c * c)) / np.pi
+
+
 def _crease(width=47, height=35, radius=0.5):
-    """The crease, its quadrature reference, and the pixels a test may judge:
-    covered, the radius footprint on screen, at least 4 px of radius (below
-    that the few pixels of wall within the radius fall under GTAO's 1.3 px
-    minimum sample offset, a resolution limit of any screen-space method)."""
+    """The crease, its reference, and the pixels a test may judge: covered,
+    the radius footprint on screen, at least 4 px of radius (below that the
+    few pixels of wall within the radius fall under GTAO's 1.3 px minimum
+    sample offset, a resolution limit of any screen-space method)."""
     cam, gb, position, floor = crease_scene(width, height)
     covered = np.asarray(~gb.sky)
     distance = np.where(floor, position[..., 0], position[..., 1])
-    reference = np.ones(cam.shape)
-    for i, j in zip(*np.nonzero(covered), strict=True):
-        reference[i, j] = crease_reference_av(distance[i, j], radius, n=120)
+    reference = np.where(covered, _crease_av(np.where(covered, distance, 0), radius), 1)
     radius_px = np.asarray(
         ao_common.radius_to_px(radius, gb.finite_view_z(), cam.focal_px)
     )
@@ -156,6 +171,13 @@ def _crease(width=47, height=35, radius=0.5):
         & (cols < width - margin)
     )
     return cam, gb, reference, judged, distance, floor
+
+
+def test_crease_reference_is_the_numeric_integral_of_the_definition():
+    for d in (0.0, 0.02, 0.1, 0.25, 0.4, 0.49, 0.6):
+        assert _crease_av(d, 0.5) == pytest.approx(
+            crease_reference_av(d, 0.5), abs=2e-4
+        )
 
 
 # Constant falloff as the reference uses it: the radius searched is exactly R
@@ -343,7 +365,7 @@ def test_hostile_gbuffers_give_finite_values_and_gradients():
         av = gtao(with_view_z(gb, z), cam, p, config=LOW)
         return jnp.sum(av), av
 
-    (_, av), grads = jax.jit(jax.value_and_grad(loss, (0, 1), has_aux=True))(
+    (_, av), grads = _compile(jax.value_and_grad(loss, (0, 1), has_aux=True))(
         params, gb.finite_view_z()
     )
     np.testing.assert_allclose(av, 1.0, atol=1e-6)
@@ -366,7 +388,7 @@ def test_jit_matches_eager_and_vmap_matches_loop():
     others = [params, GTAOParams(radius=1.3, final_power=1.0), GTAOParams()]
     stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *others)
     keys = jax.random.split(jax.random.key(1), 3)
-    batch = jax.jit(jax.vmap(lambda z, p, k: gtao(
+    batch = _compile(jax.vmap(lambda z, p, k: gtao(
         with_view_z(gb, z), cam, p, config=LOW, key=k
     )))  # fmt: skip
     out = batch(depths, stacked, keys)

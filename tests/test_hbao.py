@@ -1,12 +1,10 @@
 """HBAO: analytic cases, convergence, gradients, transformations, bad input."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import ssfx
 from ssfx.ao import HBAOConfig, HBAOParams, _common as ao_common, hbao
 
 from ._ao_scenes import (
@@ -15,6 +13,7 @@ from ._ao_scenes import (
     crease_scene,
     depth_step_scene,
     facing_plane,
+    hostile_scene,
     to_float64,
     with_view_z,
 )
@@ -78,7 +77,7 @@ def test_crease_matches_the_quadrature_and_is_monotone():
 
 
 def test_estimates_converge_as_directions_grow():
-    cam, gb, _, floor = crease_scene(31, 23)
+    cam, gb, _, floor = crease_scene()
     keys = [jax.random.key(s) for s in range(6)]
 
     def spread(directions):
@@ -98,11 +97,12 @@ _FIELDS = ("radius", "angle_bias", "power", "softness", "blur_depth_sigma")
 
 
 def test_gradients_match_finite_differences_in_float64():
+    cam, gb, _, _ = crease_scene(17, 13)  # built in float32, cast below
     with jax.enable_x64(True):
-        cam, gb, _, _ = crease_scene(13, 11)
         cam, gb = to_float64(cam), to_float64(gb)
         # Constant falloff: the smooth range cut (softness) is in play.
-        config = HBAOConfig(directions=3, steps=3, falloff="constant")
+        # A 3-tap blur keeps the float64 gradient's compile short.
+        config = HBAOConfig(directions=3, steps=3, falloff="constant", blur_radius=1)
         params = to_float64(
             HBAOParams(radius=0.9, angle_bias=0.05, power=1.3, softness=0.05)
         )
@@ -115,24 +115,9 @@ def test_gradients_match_finite_differences_in_float64():
         )
 
 
-def _hostile(width, height):
-    cam = tilted_camera(width, height)
-    rng = np.random.default_rng(1)
-    view_z = rng.uniform(2.0, 6.0, (height, width)).astype(np.float32)
-    view_z[::3, ::2] = 1e4  # depth steps of 1e4
-    view_z[0, :] = np.inf  # sky
-    normal = rng.standard_normal((height, width, 3)).astype(np.float32)
-    normal[1::2, ::3] = 0.0  # zero normals
-    gb = ssfx.GBuffer.from_view_z(cam, view_z, normal)
-    gb = eqx.tree_at(
-        lambda g: g.normal, gb, jnp.asarray(normal * (view_z < 1e30)[..., None])
-    )
-    return cam, gb
-
-
-@pytest.mark.parametrize("size", [(1, 1), (9, 7)])
+@pytest.mark.parametrize("size", [(1, 1), (17, 13)])
 def test_hostile_gbuffers_give_finite_values_and_gradients(size):
-    cam, gb = _hostile(*size)
+    cam, gb = hostile_scene(*size)
     config = HBAOConfig(directions=4, steps=3, falloff="constant")
 
     def loss(params, view_z):
@@ -208,8 +193,8 @@ def test_jit_vmap_no_recompile_and_keys():
 
 
 def test_bad_input_names_the_argument():
-    cam, gb = facing_plane(9, 7)
-    other, _ = facing_plane(8, 7)
+    cam, gb = facing_plane(17, 13)
+    other, _ = facing_plane(16, 13)
     with raises_named("gbuffer"):
         hbao(gb, other, HBAOParams())
     with raises_named("directions"):

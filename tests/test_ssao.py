@@ -1,12 +1,10 @@
 """SSAO: analytic cases, convergence, gradients, transformations, bad input."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import ssfx
 from ssfx.ao import SSAOConfig, SSAOParams, _common as ao_common, ssao
 
 from ._ao_scenes import (
@@ -15,6 +13,7 @@ from ._ao_scenes import (
     crease_scene,
     depth_step_scene,
     facing_plane,
+    hostile_scene,
     to_float64,
     with_view_z,
 )
@@ -106,10 +105,11 @@ _FIELDS = ("radius", "bias", "intensity", "softness", "blur_depth_sigma")
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_gradients_match_finite_differences_in_float64(variant):
+    cam, gb, _, _ = crease_scene(17, 13)  # built in float32, cast below
     with jax.enable_x64(True):
-        cam, gb, _, _ = crease_scene(13, 11)
         cam, gb = to_float64(cam), to_float64(gb)
-        config = SSAOConfig(samples=6, variant=variant)
+        # A 3-tap blur keeps the float64 gradient's compile short.
+        config = SSAOConfig(samples=6, variant=variant, blur_radius=1)
         params = to_float64(
             SSAOParams(radius=0.9, bias=0.02, softness=0.05, intensity=0.8)
         )
@@ -123,25 +123,9 @@ def test_gradients_match_finite_differences_in_float64(variant):
         )
 
 
-def _hostile(width, height):
-    cam = tilted_camera(width, height)
-    rng = np.random.default_rng(1)
-    view_z = rng.uniform(2.0, 6.0, (height, width)).astype(np.float32)
-    view_z[::3, ::2] = 1e4  # depth steps of 1e4
-    view_z[0, :] = np.inf  # sky
-    normal = rng.standard_normal((height, width, 3)).astype(np.float32)
-    normal[1::2, ::3] = 0.0  # zero normals
-    gb = ssfx.GBuffer.from_view_z(cam, view_z, normal)
-    # from_view_z normalises; put the zeros back as a G-buffer might hold them.
-    gb = eqx.tree_at(
-        lambda g: g.normal, gb, jnp.asarray(normal * (view_z < 1e30)[..., None])
-    )
-    return cam, gb
-
-
-@pytest.mark.parametrize("size", [(1, 1), (9, 7)])
+@pytest.mark.parametrize("size", [(1, 1), (17, 13)])
 def test_hostile_gbuffers_give_finite_values_and_gradients(size):
-    cam, gb = _hostile(*size)
+    cam, gb = hostile_scene(*size)
     config = SSAOConfig(samples=4, variant="hemisphere")
 
     def loss(params, view_z):
@@ -209,9 +193,9 @@ def test_jit_vmap_no_recompile_and_keys():
     gbs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), gb, gb2)
     cams = jax.tree_util.tree_map(lambda *x: jnp.stack(x), cam, cam2)
     keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
-    batched = jax.vmap(lambda g, c, k: ssao(g, c, params, config=config, key=k))(
-        gbs, cams, keys
-    )
+    batched = jax.jit(
+        jax.vmap(lambda g, c, k: ssao(g, c, params, config=config, key=k))
+    )(gbs, cams, keys)
     for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
         one = f(g, c, params, keys[i])
         np.testing.assert_allclose(batched[i], one, atol=1e-6)
@@ -221,8 +205,8 @@ def test_jit_vmap_no_recompile_and_keys():
 
 
 def test_bad_input_names_the_argument():
-    cam, gb = facing_plane(9, 7)
-    other, _ = facing_plane(8, 7)
+    cam, gb = facing_plane(17, 13)
+    other, _ = facing_plane(16, 13)
     with raises_named("gbuffer"):
         ssao(gb, other, SSAOParams())
     with raises_named("samples"):

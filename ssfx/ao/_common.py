@@ -554,6 +554,7 @@ __all__ = [
     "finish",
     "radius_to_px",
     "resolve_key",
+    "safe_div",
     "safe_sqrt",
     "smooth_step",
     "soft_falloff",

@@ -3,9 +3,9 @@
 The estimator of Jimenez et al. 2016, in the form of Intel's XeGTAO (names,
 constants and tuned defaults follow `XeGTAO.hlsli`). For each pixel:
 
-1. `slices` planes through the view vector (slice `k` at screen angle
-   `phi = (k + noise) pi / slices`), each with the G-buffer normal projected
-   into it: angle `n` from the view vector, length `|n_proj|`.
+1. `slices` planes through the view vector (slice `k` at azimuth
+   `psi = (k + noise) pi / slices` around it), each with the G-buffer normal
+   projected into it: angle `n` from the view vector, length `|n_proj|`.
 2. On both sides of the pixel, `steps` samples along the slice's screen line
    out to the projected radius. Each sample is a point of the depth map; its
    *horizon cosine* (the cosine of its direction from the pixel's point to the
@@ -14,7 +14,8 @@ constants and tuned defaults follow `XeGTAO.hlsli`). For each pixel:
    the (soft) maximum over its samples.
 3. The cosine-weighted visible arc between the two horizons, in closed form
    (the paper's Eq. 10): `a(h) = (-cos(2h - n) + cos n + 2 h sin n) / 4` per
-   side, weighted by `|n_proj|`, averaged over slices.
+   side, weighted by `|n_proj|`, summed over slices (and, by default, divided
+   by the same sum for an unoccluded hemisphere).
 
 With exact horizons this is *exactly* the ambient visibility of `ssfx.ao` for
 the constant falloff (every direction above both horizons of every slice is
@@ -27,6 +28,14 @@ counts as solid; `thin_occluder_compensation` relaxes it).
 
 Design decisions (see the function docstrings for the details):
 
+- **Slices evenly spaced around the view vector**, as the paper's integral
+  has them, not evenly in screen angle as XeGTAO does (uneven around the view
+  vector of off-centre pixels: a 3% bias at 40 degrees off-axis even with 9
+  slices); and **normalised** (`GTAOConfig.slice_normalization`): the paper's
+  plain average is exact only as `slices -> infinity`, while the ratio to the
+  unoccluded value of the same slices is exact for a flat surface at any slice
+  count (XeGTAO's "visibility for a single slice can be higher than 1" quirk
+  and its `|n_proj|` fudge are then unnecessary).
 - **Sub-pixel depth on the slice.** Samples are taken at their exact positions
   on the slice line (not snapped to pixel centres as XeGTAO does; snapping
   moves samples off the slice and makes tilted planes occlude themselves). The
@@ -99,9 +108,10 @@ PIXEL_TOO_CLOSE = 1.3
 #: the step jitter of the slices and steps of one pixel.
 _GOLDEN = 0.6180339887498948482
 
-#: Largest relative change of depth the tangent-plane extrapolation may make
-#: within half a pixel (it is ~0 except at grazing angles, where the plane is
-#: nearly edge-on and extrapolation is unreliable).
+#: Bound on `slope . offset` of the tangent-plane extrapolation (relative change
+#: of inverse depth within half a pixel): the depth changes by a factor within
+#: [2/3, 2]. It is ~0 except at grazing angles, where the plane is nearly
+#: edge-on and extrapolation is unreliable.
 _MAX_PLANE_CORRECTION = 0.5
 
 #: `dot(n_geo, ray)` above which a pixel's plane is treated as edge-on (no
@@ -329,15 +339,6 @@ def _cross(a, b):
     )
 
 
-def _components(v: Array, *extra: int):
-    """`v[..., i]` with `extra` trailing unit axes for broadcasting over taps."""
-    shape = v.shape[:-1] + (1,) * len(extra)
-    return tuple(v[..., i].reshape(shape) for i in range(3))
-
-
-# -- the estimator -------------------------------------------------------------
-
-
 class _Pixels(NamedTuple):
     """Per-pixel camera-space maps, as tuples of `(h, w)` components.
 
@@ -485,16 +486,6 @@ def _bent_terms(c0, s0, c1, s1, cos_n, sin_n):
     return t0, t1
 
 
-def _soft_max_last(c: Array, softness: Array) -> Array:
-    """Mellowmax over the last axis: `tau log(mean exp(c / tau))`, hard max at 0."""
-    m = jnp.max(c, axis=-1)
-    positive = softness > 0
-    tau = jnp.where(positive, softness, 1.0)
-    e = jnp.exp((c - m[..., None]) / tau)
-    soft = m + tau * jnp.log(jnp.mean(e, axis=-1))
-    return jnp.where(positive, soft, m)
-
-
 def gtao(
     gbuffer: GBuffer,
     camera: Camera,
@@ -576,16 +567,47 @@ def _tile(x: Array, h: int, w: int) -> Array:
     return jnp.einsum("ia,...ab,jb->...ij", rows, x, cols)
 
 
-def _sum0(x: Array) -> Array:
-    # Sum over a short leading axis as unrolled adds: XLA:CPU reduces a leading
-    # axis ~100x slower than it adds whole images (DESIGN.md).
-    total = x[0]
-    for i in range(1, x.shape[0]):
-        total = total + x[i]
-    return total
+#: Pixels per strip: the image is processed in strips of rows of about this
+#: many pixels (a multiple of the 4-row noise tile), one `lax.map` iteration
+#: each, so that the ~100 per-pixel maps of a strip stay in cache. Measured at
+#: 512^2 (high): 494 ns a pixel for the whole image at once against 274 for
+#: 512x32 images; strips of 16k pixels made the forward pass ~1.6x faster.
+STRIP_PIXELS = 16384
+
+
+def _strip_rows(h: int, w: int) -> int:
+    return max(4, (STRIP_PIXELS // w) // 4 * 4)
 
 
 def _gtao(gbuffer, camera, params, config, noise_tile):
+    pix = _pixels(gbuffer, camera)
+    tables = (pix.depth_code, *_plane_slopes(pix, camera.focal_px))
+    maps = (pix.view_z, pix.sky, pix.x, pix.y, *pix.ray, *pix.normal)
+    h, w = camera.shape
+    rows = _strip_rows(h, w)
+    if rows >= h:
+        return _estimate(maps, tables, camera, params, config, noise_tile)
+    # Strips of `rows` rows (the last one padded by repeating the edge row and
+    # cut off afterwards); per-strip maps go in as `xs`, so their gradients
+    # come out per strip, and only the gather tables are shared.
+    n = -(-h // rows)
+
+    def split(m):
+        m = jnp.pad(m, ((0, n * rows - h), (0, 0)), mode="edge")
+        return m.reshape(n, rows, w)
+
+    out = jax.lax.map(
+        lambda ms: _estimate(ms, tables, camera, params, config, noise_tile),
+        tuple(split(m) for m in maps),
+    )
+    return jax.tree_util.tree_map(
+        lambda o: o.reshape((n * rows,) + o.shape[2:])[:h], out
+    )
+
+
+def _estimate(maps, tables, camera, params, config, noise_tile):
+    """GTAO of a strip of rows: `maps` are its per-pixel maps (see `_gtao`),
+    `tables` the whole image's flattened gather sources."""
     # Layout: every map is an (h, w) image, kept in Python lists over slices
     # and sides. XLA:CPU vectorises along the minor (image) axis only, and
     # reduces over a leading axis ~100x slower than it adds images (DESIGN.md):
@@ -593,18 +615,18 @@ def _gtao(gbuffer, camera, params, config, noise_tile):
     # per-pixel value used by all slices is such a reduction and took 60% of
     # the backward pass; with the slice/side/step axes last (the taps-last
     # layout) the forward pass ran 10-15x slower.
-    h, w = camera.shape
+    view_z, sky, x_c, y_c = maps[:4]
+    ray, nrm = tuple(maps[4:7]), tuple(maps[7:10])
+    h, w = view_z.shape  # this strip
+    height, width = camera.shape  # the image: the bounds of the samples
     n_slices, n_steps = config.slices, config.steps
-    pix = _pixels(gbuffer, camera)
-    dtype = pix.view_z.dtype
-    table_z = pix.depth_code
-    table_sx, table_sy = _plane_slopes(pix, camera.focal_px)
+    dtype = view_z.dtype
+    table_z, table_sx, table_sy = tables
     f = camera.focal_px
     inv_f = 1.0 / f
 
     # -- the pixel (XeGTAO MainPass, before the slice loop) ------------------
-    z_c = pix.view_z * (1.0 - params.depth_bias)
-    ray, nrm = pix.ray, pix.normal
+    z_c = view_z * (1.0 - params.depth_bias)
     inv_ray = 1.0 / jnp.sqrt(_dot(ray, ray))
     v = tuple(-r * inv_ray for r in ray)  # unit, toward the camera
     r_dot_v = -1.0 / inv_ray
@@ -707,13 +729,13 @@ def _gtao(gbuffer, camera, params, config, noise_tile):
                 )
                 dist_px.append(s * radius_px + PIXEL_TOO_CLOSE)
             d = sign[p] * dist_px[i]
-            x_s = pix.x + d * slices[i]["omega"][0]
-            y_s = pix.y + d * slices[i]["omega"][1]
+            x_s = x_c + d * slices[i]["omega"][0]
+            y_s = y_c + d * slices[i]["omega"][1]
             fx, fy = jnp.floor(x_s), jnp.floor(y_s)
-            inside = (fx >= 0) & (fx < w) & (fy >= 0) & (fy < h)
-            ix = jnp.clip(fx, 0, w - 1).astype(jnp.int32)
-            iy = jnp.clip(fy, 0, h - 1).astype(jnp.int32)
-            index.append(iy * w + ix)
+            inside = (fx >= 0) & (fx < width) & (fy >= 0) & (fy < height)
+            ix = jnp.clip(fx, 0, width - 1).astype(jnp.int32)
+            iy = jnp.clip(fy, 0, height - 1).astype(jnp.int32)
+            index.append(iy * width + ix)
             subpixel.append((x_s - (fx + 0.5), y_s - (fy + 0.5), inside))
         # One gather per table for all slices and sides (one scatter each in
         # the backward pass).
@@ -793,7 +815,7 @@ def _gtao(gbuffer, camera, params, config, noise_tile):
     else:
         visibility = sum(visible) / n_slices
     visibility = apply_power(jnp.clip(visibility, 0.0, 1.0), params.final_power)
-    av = finish(visibility.astype(dtype), pix.sky)
+    av = finish(visibility.astype(dtype), sky)
     if not config.bent_normals:
         return av
 
@@ -816,7 +838,7 @@ def _gtao(gbuffer, camera, params, config, noise_tile):
     if config.slice_normalization:
         bent = [b + (2.0 / 3.0) * nc for b, nc in zip(bent, nrm, strict=True)]
     sq = _dot(bent, bent)
-    good = (sq > TINY) & ~pix.sky
+    good = (sq > TINY) & ~sky
     inv = jnp.where(good, 1.0 / jnp.sqrt(jnp.where(good, sq, 1.0)), 0.0)
     return av, jnp.stack([b * inv for b in bent], axis=-1).astype(dtype)
 
