@@ -86,7 +86,7 @@ def _register(level: str, config: GTAOConfig) -> None:
         "steps": config.steps,
         "taps": taps,
         "falloff": config.falloff,
-        "loop": "fori_loop over steps, checkpointed body",
+        "loop": "fori_loop over steps; lax.map over strips of ~16k px",
     }
 
     @benchmark(

@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import quad
 
 import ssfx
-from ssfx.ao import _common as ao_common
+from ssfx.ao import _common as ao_common, _gtao as gtao_module
 from ssfx.ao._gtao import (
     QUALITY_LEVELS,
     GTAOConfig,
@@ -394,6 +394,29 @@ def test_jit_matches_eager_and_vmap_matches_loop():
     out = batch(depths, stacked, keys)
     for z, p, k, o in zip(depths, others, keys, out, strict=True):
         np.testing.assert_allclose(run(with_view_z(gb, z), cam, p, k), o, atol=1e-6)
+
+
+def test_strips_match_the_whole_image(monkeypatch):
+    # Images wider than a few hundred pixels are processed in strips of rows
+    # (`STRIP_PIXELS`); here 17x13 in strips of 4 rows, the last one padded.
+    cam, gb = _hostile()
+    config = GTAOConfig.quality("low", bent_normals=True)
+    params = GTAOParams(softness=0.02)
+
+    def loss(p, z):
+        av, bent = gtao(with_view_z(gb, z), cam, p, config=config)
+        return jnp.sum(av * jnp.arange(av.size).reshape(av.shape)) + jnp.sum(bent)
+
+    def run():
+        return _compile(jax.value_and_grad(loss, (0, 1)))(params, gb.finite_view_z())
+
+    whole = run()
+    monkeypatch.setattr(gtao_module, "STRIP_PIXELS", 4 * 17)
+    assert gtao_module._strip_rows(13, 17) == 4
+    strips = run()
+    leaves = jax.tree_util.tree_leaves
+    for a, b in zip(leaves(whole), leaves(strips), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
 def test_new_params_never_recompile_and_keys_are_deterministic():

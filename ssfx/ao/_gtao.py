@@ -324,7 +324,7 @@ def _check_key(key) -> None:
         )
 
 
-# -- small vector helpers on component tuples (taps stay the last array axis) --
+# -- 3-vectors as tuples of (h, w) maps (image axes stay minor) ---------------
 
 
 def _dot(a, b):
@@ -569,9 +569,12 @@ def _tile(x: Array, h: int, w: int) -> Array:
 
 #: Pixels per strip: the image is processed in strips of rows of about this
 #: many pixels (a multiple of the 4-row noise tile), one `lax.map` iteration
-#: each, so that the ~100 per-pixel maps of a strip stay in cache. Measured at
-#: 512^2 (high): 494 ns a pixel for the whole image at once against 274 for
-#: 512x32 images; strips of 16k pixels made the forward pass ~1.6x faster.
+#: each with a checkpointed body, so that the ~100 per-pixel maps of a strip
+#: stay in cache and the gradient keeps one strip's intermediates at a time.
+#: Measured (2-core CPU, high quality, benchmarks/bench_gtao.py): the forward
+#: pass at 512^2 went from 68 to 42 ms, the gradient at 1920x1080 from 2.1 GB
+#: of XLA temporaries to 136 MiB; checkpointing the strips made the gradient
+#: at 512^2 1.4x faster (210 against 292 ms).
 STRIP_PIXELS = 16384
 
 
@@ -596,10 +599,11 @@ def _gtao(gbuffer, camera, params, config, noise_tile):
         m = jnp.pad(m, ((0, n * rows - h), (0, 0)), mode="edge")
         return m.reshape(n, rows, w)
 
-    out = jax.lax.map(
-        lambda ms: _estimate(ms, tables, camera, params, config, noise_tile),
-        tuple(split(m) for m in maps),
-    )
+    @jax.checkpoint
+    def strip(ms):
+        return _estimate(ms, tables, camera, params, config, noise_tile)
+
+    out = jax.lax.map(strip, tuple(split(m) for m in maps))
     return jax.tree_util.tree_map(
         lambda o: o.reshape((n * rows,) + o.shape[2:])[:h], out
     )
@@ -781,12 +785,13 @@ def _estimate(maps, tables, camera, params, config, noise_tile):
 
     # Every candidate is >= low, so (low, 0) is a neutral start.
     # A `fori_loop` over steps with a checkpointed body, not the steps unrolled
-    # into one vectorised computation: measured at 512^2 (2-core CPU, forward /
-    # gradient w.r.t. params and depth, ms), medium 36 / 137 against 51 / 227
-    # unrolled, high 68 / 303 against 120 / 697; unrolled, XLA fuses across
-    # steps and recomputes the running maximum's inputs, and the gradient keeps
-    # every step's intermediates. (The taps-last layout, (h, w, slice, side,
-    # step), was slower still: 15x on the same arithmetic.)
+    # into one vectorised computation: measured at 512^2 on the whole image
+    # (2-core CPU, forward / gradient w.r.t. params and depth, ms), medium
+    # 36 / 137 against 51 / 227 unrolled, high 68 / 303 against 120 / 697;
+    # unrolled, XLA fuses across steps and recomputes the running maximum's
+    # inputs, and the gradient keeps every step's intermediates. (The
+    # taps-last layout, (h, w, slice, side, step), was slower still: 15x on
+    # the same arithmetic.)
     carry = (low, tuple(jnp.zeros_like(x) for x in low))
     best, acc = jax.lax.fori_loop(0, n_steps, jax.checkpoint(sample), carry)
 
