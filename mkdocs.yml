@@ -48,6 +48,7 @@ nav:
   - Conventions: conventions.md
   - G-buffer EXR format: gbuffer_format.md
   - Data generation: data_generation.md
+  - Ambient occlusion: ao.md
   - Reference tests: reference_tests.md
   - Dependencies: dependencies.md
   - Benchmarks: benchmarks.md
