@@ -20,11 +20,11 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ssfx.ao._gtao import GTAOConfig, GTAOParams, gtao
 
 from . import _scenes
+from ._gather import cotangent, register_gather
 from ._registry import Case, Context, benchmark
 
 #: (level, config): XeGTAO's medium (2 slices x 2 steps, 8 taps a pixel) and
@@ -37,42 +37,11 @@ def _taps(config: GTAOConfig) -> int:
     return 2 * config.slices * config.steps
 
 
-def _cotangent(shape, seed=1):
-    return jnp.asarray(np.random.default_rng(seed).standard_normal(shape), jnp.float32)
-
-
 # -- baseline: a bare gather ------------------------------------------------------
 
 
-def _gather(flat, offsets, width, height):
-    rows = jnp.arange(height, dtype=jnp.int32)[:, None, None]
-    cols = jnp.arange(width, dtype=jnp.int32)[None, :, None]
-    y = jnp.clip(rows + offsets[:, 1], 0, height - 1)
-    x = jnp.clip(cols + offsets[:, 0], 0, width - 1)
-    return jnp.sum(jnp.take(flat, y * width + x, mode="clip"), axis=-1)
-
-
-def _register_gather(taps: int) -> None:
-    @benchmark(
-        f"gtao.baseline.gather_{taps}",
-        config={"taps": taps, "layout": "(h, w, taps), tap axis last"},
-        description=f"bare `jnp.take` of {taps} taps per pixel on the depth map",
-    )
-    def _setup(ctx: Context) -> Case:
-        _, gb = _scenes.scene(ctx.width, ctx.height)
-        rng = np.random.default_rng(0)
-        # Offsets within ~20 px, the projected radius of the scene's contact
-        # regions at 512 px (an argument: no closed-over constant).
-        offsets = jnp.asarray(rng.integers(-20, 21, (taps, 2)), jnp.int32)
-        flat = gb.finite_view_z().reshape(-1)
-        return Case(
-            lambda f, o: _gather(f, o, ctx.width, ctx.height),
-            (flat, offsets),
-        )
-
-
 for _taps_count in sorted({_taps(c) for _, c in _LEVELS}):
-    _register_gather(_taps_count)
+    register_gather("gtao", _taps_count)
 
 
 # -- GTAO -------------------------------------------------------------------------
@@ -114,7 +83,7 @@ def _register(level: str, config: GTAOConfig) -> None:
 
         return Case(
             jax.grad(loss, argnums=(0, 1)),
-            (_PARAMS, gb.view_z, gb, cam, _cotangent(ctx.shape)),
+            (_PARAMS, gb.view_z, gb, cam, cotangent(ctx.shape)),
         )
 
 
