@@ -4,18 +4,28 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._camera import Camera
-from ._checks import check_floating, check_shape
+from ._checks import check_floating, check_shape, is_concrete
 from ._safe import safe_normalize
 
 
 def _int32(x) -> Array:
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.integer):
-        raise TypeError(f"`material_id` must be an integer array, got dtype {x.dtype}")
-    return x.astype(jnp.int32)
+    if not jnp.issubdtype(jnp.result_type(x), jnp.integer):
+        raise TypeError(
+            f"`material_id` must be an integer array, got dtype {jnp.result_type(x)}"
+        )
+    if is_concrete(x):  # ids beyond int32 would wrap silently in the cast
+        ids = np.asarray(x)
+        info = np.iinfo(np.int32)
+        if ids.size and (ids.min() < info.min or ids.max() > info.max):
+            raise ValueError(
+                f"`material_id` must fit in int32, got values in "
+                f"[{ids.min()}, {ids.max()}]"
+            )
+    return jnp.asarray(x).astype(jnp.int32)
 
 
 class GBuffer(eqx.Module):

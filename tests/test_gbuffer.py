@@ -87,3 +87,15 @@ def test_gbuffer_vmaps_over_frames():
     )
     counts = jax.vmap(lambda g: jnp.sum(g.sky))(frames)
     assert counts.tolist()[1] >= 16 and counts.tolist()[0] < counts.tolist()[1]
+
+
+def test_material_ids_beyond_int32_are_an_error_not_a_wrap():
+    cam = tilted_camera(4, 3)
+    gb = plane_gbuffer(cam)
+    ids = np.full((3, 4), 2**31 + 5, np.int64)
+    with raises_named("material_id"):
+        ssfx.GBuffer.from_view_z(cam, gb.view_z, gb.normal, material_id=ids)
+    ok = ssfx.GBuffer.from_view_z(
+        cam, gb.view_z, gb.normal, material_id=np.full((3, 4), 7, np.int64)
+    )
+    assert ok.material_id.dtype == jnp.int32 and int(ok.material_id[0, 0]) == 7
