@@ -145,3 +145,37 @@ def check_gradients(f, params, view_z, *, fields, eps=1e-6, rtol=1e-4, atol=1e-7
         v = v / jnp.linalg.norm(v)
         agree(jnp.vdot(g_z, v), scalar(params, view_z + eps * v),
               scalar(params, view_z - eps * v), "view_z")  # fmt: skip
+
+
+def check_transformations(effect, config, params, other_params):
+    """jit == eager, new Params do not recompile, same key same bits, other keys
+    other noise, and vmap over frames (G-buffers, cameras, keys) == a loop."""
+    from ssfx.ao import _common as ao_common
+
+    cam, gb = depth_step_scene()
+    eager = effect(gb, cam, params, config=config)
+    traces = []
+
+    @jax.jit
+    def f(gb, cam, params, key):
+        traces.append(1)
+        return effect(gb, cam, params, config=config, key=key)
+
+    key = ao_common.default_key()
+    np.testing.assert_allclose(f(gb, cam, params, key), eager, atol=1e-6)
+    f(gb, cam, other_params, key)
+    assert len(traces) == 1, "new Params values must not recompile"
+    a = f(gb, cam, params, jax.random.key(3))
+    b = f(gb, cam, params, jax.random.key(3))
+    c = f(gb, cam, params, jax.random.key(4))
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-4
+    cam2, gb2 = depth_step_scene(near=1.5, far=2.9)
+    gbs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), gb, gb2)
+    cams = jax.tree_util.tree_map(lambda *x: jnp.stack(x), cam, cam2)
+    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
+    batched = jax.jit(
+        jax.vmap(lambda g, c, k: effect(g, c, params, config=config, key=k))
+    )(gbs, cams, keys)
+    for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
+        np.testing.assert_allclose(batched[i], f(g, c, params, keys[i]), atol=1e-6)

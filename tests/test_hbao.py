@@ -9,6 +9,7 @@ from ssfx.ao import HBAOConfig, HBAOParams, _common as ao_common, hbao
 
 from ._ao_scenes import (
     check_gradients,
+    check_transformations,
     crease_reference_av,
     crease_scene,
     depth_step_scene,
@@ -158,35 +159,12 @@ def test_hard_test_limit_on_a_depth_step(monkeypatch):
 
 
 def test_jit_vmap_no_recompile_and_keys():
-    cam, gb = depth_step_scene()
-    config = HBAOConfig(directions=4, steps=3)
-    params = HBAOParams(radius=0.8)
-    eager = hbao(gb, cam, params, config=config)
-    traces = []
-
-    @jax.jit
-    def f(gb, cam, params, key):
-        traces.append(1)
-        return hbao(gb, cam, params, config=config, key=key)
-
-    key = ao_common.default_key()
-    np.testing.assert_allclose(f(gb, cam, params, key), eager, atol=1e-6)
-    f(gb, cam, HBAOParams(radius=0.7, angle_bias=0.2, power=2.0), key)
-    assert len(traces) == 1, "new Params values must not recompile"
-    a = f(gb, cam, params, jax.random.key(3))
-    b = f(gb, cam, params, jax.random.key(3))
-    c = f(gb, cam, params, jax.random.key(4))
-    np.testing.assert_array_equal(a, b)
-    assert float(jnp.max(jnp.abs(a - c))) > 1e-4
-    cam2, gb2 = depth_step_scene(near=1.5, far=2.9)
-    gbs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), gb, gb2)
-    cams = jax.tree_util.tree_map(lambda *x: jnp.stack(x), cam, cam2)
-    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
-    batched = jax.jit(
-        jax.vmap(lambda g, c, k: hbao(g, c, params, config=config, key=k))
-    )(gbs, cams, keys)
-    for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
-        np.testing.assert_allclose(batched[i], f(g, c, params, keys[i]), atol=1e-6)
+    check_transformations(
+        hbao,
+        HBAOConfig(directions=4, steps=3),
+        HBAOParams(radius=0.8),
+        HBAOParams(radius=0.7, angle_bias=0.2, power=2.0),
+    )
 
 
 # -- bad input ------------------------------------------------------------------
