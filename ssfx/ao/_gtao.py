@@ -64,7 +64,7 @@ Design decisions (see the function docstrings for the details):
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple
+from typing import ClassVar, Literal, NamedTuple
 
 import equinox as eqx
 import jax
@@ -241,6 +241,18 @@ class GTAOParams(eqx.Module):
     final_power: Float[Array, ""] = eqx.field(converter=_as_param, default=2.2)
     softness: Float[Array, ""] = eqx.field(converter=_as_param, default=0.0)
     depth_bias: Float[Array, ""] = eqx.field(converter=_as_param, default=1e-5)
+
+    #: Valid open interval of each field (`ssfx.fit` fits inside it).
+    bounds: ClassVar[dict[str, tuple[float | None, float | None]]] = {
+        "radius": (0.0, None),
+        "radius_multiplier": (0.0, None),
+        "falloff_range": (0.0, 1.0),
+        "sample_distribution_power": (0.0, None),
+        "thin_occluder_compensation": (0.0, None),
+        "final_power": (0.0, None),
+        "softness": (0.0, None),
+        "depth_bias": (0.0, 1.0),
+    }
 
     def __check_init__(self):
         for name, ok, what in self._rules():

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -75,6 +76,15 @@ class HBAOParams(eqx.Module):
     power: Float[Array, ""] = eqx.field(converter=C.as_float, default=1.0)
     softness: Float[Array, ""] = eqx.field(converter=C.as_float, default=0.002)
     blur_depth_sigma: Float[Array, ""] = eqx.field(converter=C.as_float, default=0.05)
+
+    #: Valid open interval of each field (`ssfx.fit` fits inside it).
+    bounds: ClassVar[dict[str, tuple[float | None, float | None]]] = {
+        "radius": (0.0, None),
+        "angle_bias": (0.0, math.pi / 2),
+        "power": (0.0, None),
+        "softness": (0.0, None),
+        "blur_depth_sigma": (0.0, None),
+    }
 
     def __check_init__(self):
         for name in ("radius", "angle_bias", "power", "softness", "blur_depth_sigma"):

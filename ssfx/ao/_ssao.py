@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import ClassVar, Literal, NamedTuple
 
 import equinox as eqx
 import jax
@@ -109,6 +109,15 @@ class SSAOParams(eqx.Module):
     intensity: Float[Array, ""] = eqx.field(converter=C.as_float, default=1.0)
     softness: Float[Array, ""] = eqx.field(converter=C.as_float, default=0.002)
     blur_depth_sigma: Float[Array, ""] = eqx.field(converter=C.as_float, default=0.05)
+
+    #: Valid open interval of each field (`ssfx.fit` fits inside it).
+    bounds: ClassVar[dict[str, tuple[float | None, float | None]]] = {
+        "radius": (0.0, None),
+        "bias": (0.0, None),
+        "intensity": (0.0, None),
+        "softness": (0.0, None),
+        "blur_depth_sigma": (0.0, None),
+    }
 
     def __check_init__(self):
         for name in ("radius", "bias", "intensity", "softness", "blur_depth_sigma"):

@@ -1,0 +1,172 @@
+"""`ssfx fit` and `ssfx eval`.
+
+    ssfx fit EFFECT --train DIR... [--heldout DIR...] --out DIR
+             [--solver lm|gn|bfgs|adam|grid] [--loss mse|relmse|ssim]
+             [--fields A,B] [--max-steps N] [--params START.json]
+             [--grid] [--force] [--quiet]
+    ssfx eval EFFECT --data DIR... [--params P.json] --out DIR [--force]
+
+`fit` writes `params.json` (the fitted values) and a report (`report.md`,
+`loss.png`, `errors.png`, `metrics.json`); `--grid` also runs the XeGTAO-style
+grid search for comparison. `eval` prints the metric table of the given (or
+default) parameters and writes it as `eval.md` and `eval.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_parsers(sub) -> None:
+    """Add the `fit` and `eval` sub-commands to the `ssfx` parser."""
+    from ._fit import SOLVERS
+    from ._losses import LOSSES
+    from ._task import task_names
+
+    fit = sub.add_parser(
+        "fit",
+        help="fit an effect's parameters to rendered references",
+        description="Fit an effect's Params to the references of rendered frames "
+        "(ssfx render --refs ...) and write params.json plus a report.",
+    )
+    fit.add_argument("effect", choices=task_names(), help="the effect (task) to fit")
+    fit.add_argument(
+        "--train", nargs="+", required=True, metavar="DIR", help="frame folders"
+    )
+    fit.add_argument(
+        "--heldout", nargs="+", default=[], metavar="DIR", help="held-out frames"
+    )
+    fit.add_argument("--out", required=True, metavar="DIR", help="report folder")
+    fit.add_argument("--solver", default="lm", choices=list(SOLVERS))
+    fit.add_argument("--loss", default="mse", choices=list(LOSSES))
+    fit.add_argument("--fields", metavar="A,B", help="Params fields to fit")
+    fit.add_argument("--max-steps", type=int, default=30, metavar="N")
+    fit.add_argument("--params", metavar="P.json", help="start values (JSON)")
+    fit.add_argument(
+        "--grid", action="store_true", help="also run the grid-search baseline"
+    )
+    fit.add_argument("--force", action="store_true", help="overwrite the report")
+    fit.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ev = sub.add_parser(
+        "eval",
+        help="score an effect's parameters on rendered references",
+        description="Print and write the metric table (MSE, PSNR, SSIM, FLIP) of "
+        "an effect's parameters on rendered frames.",
+    )
+    ev.add_argument("effect", choices=task_names())
+    ev.add_argument("--data", nargs="+", required=True, metavar="DIR")
+    ev.add_argument("--params", metavar="P.json", help="default: the defaults")
+    ev.add_argument("--out", required=True, metavar="DIR", help="folder for eval.md")
+    ev.add_argument("--force", action="store_true", help="overwrite eval.md/json")
+
+
+def _check_out(out: Path, names: list[str], force: bool) -> None:
+    existing = [n for n in names if (out / n).exists()]
+    if existing and not force:
+        raise ValueError(f"{out} already holds {', '.join(existing)} (use --force)")
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    from . import _report
+    from ._evaluate import load_frames
+    from ._fit import GridSearch, fit
+    from ._task import get_task
+
+    task = get_task(args.effect)
+    out = Path(args.out)
+    _check_out(out, ["params.json", "report.md"], args.force)
+    train = load_frames(task, args.train)
+    heldout = load_frames(task, args.heldout) if args.heldout else None
+    params0 = _report.load_params(task, args.params) if args.params else task.params()
+    fields = args.fields.split(",") if args.fields else None
+    results = {}
+    print(f"fitting {task.name} on {len(train)} frames ({args.solver}, {args.loss})")
+    results["fitted"] = fit(
+        task,
+        params0,
+        train,
+        fields=fields,
+        loss=args.loss,
+        solver=args.solver,
+        heldout=heldout,
+        max_steps=args.max_steps,
+        progress=not args.quiet,
+    )
+    if args.grid:
+        print("grid search baseline")
+        results["grid"] = fit(
+            task,
+            params0,
+            train,
+            fields=fields,
+            loss=args.loss,
+            solver=GridSearch(),
+            heldout=heldout,
+            progress=not args.quiet,
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    _report.save_params(
+        out / "params.json",
+        task,
+        results["fitted"].params,
+        result=results["fitted"],
+        overwrite=args.force,
+    )
+    report = _report.write_report(
+        out, task, results, train=train, heldout=heldout, overwrite=args.force
+    )
+    for label, r in results.items():
+        held = f", held-out {r.heldout_loss.mean():.4g}" if len(r.heldout_loss) else ""
+        print(
+            f"{label}: train loss {r.loss0:.4g} -> {r.loss:.4g}{held} "
+            f"({r.evaluations} evaluations, {r.seconds:.1f} s) {r.values}"
+        )
+    print(f"wrote {out / 'params.json'} and {report}")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from . import _report
+    from ._evaluate import METRICS, evaluate, load_frames
+    from ._task import get_task
+
+    task = get_task(args.effect)
+    out = Path(args.out)
+    _check_out(out, ["eval.md", "eval.json"], args.force)
+    data = load_frames(task, args.data)
+    params = _report.load_params(task, args.params) if args.params else task.params()
+    table = evaluate(task, params, data)
+    mean = {m: sum(row[m] for row in table.values()) / len(table) for m in METRICS}
+    rows = [[name, *[row[m] for m in METRICS]] for name, row in table.items()]
+    rows.append(["mean", *[mean[m] for m in METRICS]])
+    text = _report._table(["frame", *METRICS], rows)
+    print(text)
+    out.mkdir(parents=True, exist_ok=True)
+    source = args.params or "defaults"
+    _report._atomic_write(
+        out / "eval.md",
+        (f"# {task.name}: {source}\n\n{text}\n").encode(),
+        overwrite=args.force,
+    )
+    _report._atomic_write(
+        out / "eval.json",
+        (
+            json.dumps(
+                {
+                    "effect": task.name,
+                    "params": _report.params_dict(params),
+                    "frames": table,
+                    "mean": mean,
+                },
+                indent=2,
+            )
+            + "\n"
+        ).encode(),
+        overwrite=args.force,
+    )
+    print(f"wrote {out / 'eval.md'}", file=sys.stderr)
+    return 0

@@ -1,0 +1,443 @@
+"""Fit reports: `params.json`, metric tables, loss curves and error maps.
+
+`write_report` turns one or more `FitResult`s of a task (a gradient fit and
+the grid-search baseline, say) into a folder a person opens: `report.md`
+(tables and pictures), `loss.png` (best loss against effect evaluations),
+`errors.png` (held-out error maps before and after), `metrics.json` (every
+number of the page) and `params_<label>.json` (loadable with `load_params`).
+Every file is written atomically; existing files are kept unless
+`overwrite=True`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import equinox as eqx
+import numpy as np
+
+from ._domain import param_fields
+from ._evaluate import METRICS, evaluate, predict
+from ._fit import FitResult
+from ._task import Sample, Task, get_task
+
+PARAMS_FORMAT = "ssfx.params"
+PARAMS_VERSION = 1
+
+
+def _atomic_write(path: Path, data: bytes, *, overwrite: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists (pass overwrite=True / --force)")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _json_bytes(data) -> bytes:
+    return (json.dumps(data, indent=2, allow_nan=True) + "\n").encode()
+
+
+def params_dict(params: eqx.Module) -> dict[str, float]:
+    """Every scalar field of a `Params` as a Python float."""
+    return {f: float(np.asarray(getattr(params, f))) for f in param_fields(params)}
+
+
+def save_params(
+    path: str | os.PathLike,
+    task: Task | str,
+    params: eqx.Module,
+    *,
+    result: FitResult | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write `params` as JSON (`ssfx fit`'s `params.json`), atomically."""
+    task = get_task(task)
+    data = {
+        "format": PARAMS_FORMAT,
+        "version": PARAMS_VERSION,
+        "effect": task.name,
+        "params": params_dict(params),
+    }
+    if result is not None:
+        data["fit"] = {
+            "fields": list(result.fields),
+            "solver": result.solver_name,
+            "loss": result.loss_name,
+            "loss0": result.loss0,
+            "loss_fitted": result.loss,
+            "evaluations": result.evaluations,
+            "effect_evaluations": result.effect_evaluations,
+            "seconds": result.seconds,
+            "result": result.result,
+            "train": list(result.train_names),
+        }
+    return _atomic_write(Path(path), _json_bytes(data), overwrite=overwrite)
+
+
+def load_params(task: Task | str, path: str | os.PathLike) -> eqx.Module:
+    """The `Params` in a `params.json` (fields it lacks keep the task's defaults).
+
+    A bare `{field: value}` object is accepted too (the `--params` files of
+    `ssfx apply`).
+    """
+    task = get_task(task)
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"params file {path} does not exist") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"params file {path} is not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"params file {path} must hold a JSON object")
+    if data.get("format") == PARAMS_FORMAT:
+        if data.get("effect") != task.name:
+            raise ValueError(
+                f"params file {path} is for effect {data.get('effect')!r}, "
+                f"not {task.name!r}"
+            )
+        values = data.get("params")
+        if not isinstance(values, dict):
+            raise ValueError(f"params file {path}: 'params' must be an object")
+    else:
+        values = data
+    defaults = task.params()
+    names = param_fields(defaults)
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(
+            f"params file {path}: {type(defaults).__name__} has no field(s) "
+            f"{', '.join(unknown)}; its fields are {', '.join(names)}"
+        )
+    return type(defaults)(**{**params_dict(defaults), **values})
+
+
+# -- figures ----------------------------------------------------------------------
+
+
+def _figure_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def loss_figure(results: Mapping[str, FitResult], loss0: float, title: str) -> bytes:
+    """Best training loss so far against effect evaluations, one line per fit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    for label, r in results.items():
+        h = r.best_history()
+        if not len(h):
+            continue
+        per_eval = r.effect_evaluations / max(r.evaluations, 1)
+        ax.plot(h[:, 0] * per_eval, h[:, 1], label=f"{label} ({r.solver_name})")
+    ax.axhline(loss0, color="0.5", ls="--", lw=1, label="defaults")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("effect evaluations (frames)")
+    ax.set_ylabel("training loss (best so far)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    return _figure_bytes(fig)
+
+
+def _display(x: np.ndarray, tonemap: str | None) -> np.ndarray:
+    from ..testing._metrics import tonemap as tm
+
+    return tm(x, mode=tonemap)
+
+
+def error_figure(
+    names: list[str],
+    reference: Mapping[str, np.ndarray],
+    columns: Mapping[str, Mapping[str, np.ndarray]],
+    weight: Mapping[str, np.ndarray],
+    tonemap: str | None,
+) -> bytes:
+    """Per frame: the reference, each prediction and its absolute error map."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(columns)
+    ncol = 1 + 2 * len(labels)
+    fig, axes = plt.subplots(
+        len(names), ncol, figsize=(2.2 * ncol, 1.9 * len(names)), squeeze=False
+    )
+    errors = {
+        (n, lab): np.abs(columns[lab][n] - reference[n])
+        .reshape(reference[n].shape[:2] + (-1,))
+        .mean(-1)
+        * (weight[n] > 0)
+        for n in names
+        for lab in labels
+    }
+    vmax = max(float(np.percentile(e, 99)) for e in errors.values()) or 1.0
+    for i, n in enumerate(names):
+        row = axes[i]
+        ref = _display(reference[n], tonemap)
+        row[0].imshow(ref, cmap="gray" if ref.ndim == 2 else None, vmin=0, vmax=1)
+        row[0].set_title(f"{n}\nreference", fontsize=7)
+        for j, lab in enumerate(labels):
+            img = _display(columns[lab][n], tonemap)
+            row[1 + j].imshow(
+                img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=1
+            )
+            row[1 + j].set_title(lab, fontsize=7)
+            e = errors[(n, lab)]
+            im = row[1 + len(labels) + j].imshow(e, cmap="magma", vmin=0, vmax=vmax)
+            mae = float(e[weight[n] > 0].mean())
+            row[1 + len(labels) + j].set_title(
+                f"|error| {lab}\nMAE {mae:.4f}", fontsize=7
+            )
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.colorbar(im, ax=axes[:, -1].tolist(), shrink=0.8, label="|error|")
+    return _figure_bytes(fig)
+
+
+# -- the page ---------------------------------------------------------------------
+
+
+def _fmt(x: float) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return str(x)
+    if isinstance(x, int):
+        return str(x)
+    a = abs(x)
+    return f"{x:.4g}" if a >= 1e-3 or a == 0 else f"{x:.3e}"
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += [
+        "| " + " | ".join(_fmt(c) if not isinstance(c, str) else c for c in r) + " |"
+        for r in rows
+    ]
+    return "\n".join(lines)
+
+
+def _mean_metrics(table: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
+    return {
+        m: float(np.mean([row[m] for row in table.values()]))
+        for m in next(iter(table.values()))
+    }
+
+
+def write_report(
+    out_dir: str | os.PathLike,
+    task: Task | str,
+    results: Mapping[str, FitResult],
+    *,
+    train: Mapping[str, Sample] | None = None,
+    heldout: Mapping[str, Sample] | None = None,
+    key=None,
+    max_maps: int = 4,
+    overwrite: bool = False,
+) -> Path:
+    """Write the report of `results` (label -> FitResult) under `out_dir`.
+
+    **Returns:** the path of `report.md`.
+    """
+    task = get_task(task)
+    if not results:
+        raise ValueError("results must hold at least one FitResult")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = ["report.md", "metrics.json", "loss.png"]
+    files += [f"params_{label}.json" for label in results]
+    if heldout:
+        files.append("errors.png")
+    existing = [f for f in files if (out / f).exists()]
+    if existing and not overwrite:
+        raise FileExistsError(
+            f"{out} already holds {', '.join(existing)} (pass overwrite=True / --force)"
+        )
+    first = next(iter(results.values()))
+    params0 = first.params0
+    label_params = {"defaults": params0, **{k: r.params for k, r in results.items()}}
+
+    for label, r in results.items():
+        save_params(
+            out / f"params_{label}.json", task, r.params, result=r, overwrite=True
+        )
+    _atomic_write(
+        out / "loss.png",
+        loss_figure(results, first.loss0, f"{task.name}: training loss"),
+        overwrite=True,
+    )
+
+    metrics: dict = {"effect": task.name, "summary": task.summary, "fits": {}}
+    for label, r in results.items():
+        metrics["fits"][label] = {
+            "solver": r.solver_name,
+            "loss": r.loss_name,
+            "fields": list(r.fields),
+            "values0": r.values0,
+            "values": r.values,
+            "train_loss0": r.loss0,
+            "train_loss": r.loss,
+            "heldout_loss0": float(np.mean(r.heldout_loss0))
+            if len(r.heldout_loss0)
+            else None,
+            "heldout_loss": float(np.mean(r.heldout_loss))
+            if len(r.heldout_loss)
+            else None,
+            "evaluations": r.evaluations,
+            "effect_evaluations": r.effect_evaluations,
+            "steps": r.steps,
+            "seconds": r.seconds,
+            "result": r.result,
+            "devices": r.devices,
+            "train_frames": dict(
+                zip(r.train_names, map(float, r.train_loss), strict=True)
+            ),
+            "heldout_frames": dict(
+                zip(r.heldout_names, map(float, r.heldout_loss), strict=True)
+            ),
+        }
+
+    lines = [
+        f"# Fit report: {task.name}",
+        "",
+        task.summary,
+        "",
+        f"Training frames: {len(first.train_names)}; held-out frames: "
+        f"{len(first.heldout_names)}. Loss: {first.loss_name}.",
+        "",
+        "## Fits",
+        "",
+    ]
+    rows = [
+        [
+            "defaults",
+            "-",
+            _fmt(first.loss0),
+            _fmt(float(np.mean(first.heldout_loss0)))
+            if len(first.heldout_loss0)
+            else "-",
+            0,
+            0,
+            "-",
+            "-",
+            "-",
+        ]
+    ]
+    for label, r in results.items():
+        rows.append(
+            [
+                label,
+                r.solver_name,
+                _fmt(r.loss),
+                _fmt(float(np.mean(r.heldout_loss))) if len(r.heldout_loss) else "-",
+                r.evaluations,
+                r.effect_evaluations,
+                r.steps,
+                f"{r.seconds:.1f}",
+                r.result,
+            ]
+        )
+    lines.append(
+        _table(
+            [
+                "fit",
+                "solver",
+                "train loss",
+                "held-out loss",
+                "objective evals",
+                "effect evals",
+                "steps",
+                "seconds",
+                "result",
+            ],
+            rows,
+        )
+    )
+    lines += [
+        "",
+        "Effect evaluations count frames: one objective evaluation runs the "
+        "effect once per training frame (its gradient or Jacobian comes with it "
+        "for the gradient-based solvers; seconds include compilation).",
+        "",
+    ]
+    lines += ["## Parameters", ""]
+    fields = list(dict.fromkeys(f for r in results.values() for f in r.fields))
+    prow = [
+        ["defaults"] + [_fmt(float(np.asarray(getattr(params0, f)))) for f in fields]
+    ]
+    for label, r in results.items():
+        prow.append(
+            [label] + [_fmt(float(np.asarray(getattr(r.params, f)))) for f in fields]
+        )
+    lines += [_table(["fit", *fields], prow), ""]
+    lines += ["## Training loss", "", "![loss](loss.png)", ""]
+
+    if heldout:
+        tables = {
+            lab: evaluate(task, p, heldout, key=key) for lab, p in label_params.items()
+        }
+        metrics["heldout_metrics"] = tables
+        means = {lab: _mean_metrics(t) for lab, t in tables.items()}
+        metrics["heldout_metrics_mean"] = means
+        lines += ["## Held-out metrics (mean over frames)", ""]
+        lines.append(
+            _table(
+                ["params", *METRICS],
+                [[lab, *[means[lab][m] for m in METRICS]] for lab in means],
+            )
+        )
+        lines += [
+            "",
+            "MSE on linear values; PSNR (dB) and SSIM on "
+            f"{'tonemapped (Reinhard + sRGB)' if task.tonemap else 'the [0, 1] maps'}"
+            "; FLIP mean error (lower is better).",
+            "",
+        ]
+        lines += ["### Per frame (MSE)", ""]
+        names = list(heldout)
+        lines.append(
+            _table(
+                ["frame", *label_params],
+                [[n, *[tables[lab][n]["mse"] for lab in label_params]] for n in names],
+            )
+        )
+        shown = names[:max_maps]
+        preds = {
+            lab: predict(task, p, {n: heldout[n] for n in shown}, key=key)
+            for lab, p in label_params.items()
+        }
+        refs = {n: np.asarray(heldout[n].target, np.float64) for n in shown}
+        weights = {n: np.asarray(heldout[n].weight) for n in shown}
+        _atomic_write(
+            out / "errors.png",
+            error_figure(shown, refs, preds, weights, task.tonemap),
+            overwrite=True,
+        )
+        lines += ["", "## Held-out error maps", "", "![errors](errors.png)", ""]
+    _atomic_write(out / "metrics.json", _json_bytes(metrics), overwrite=True)
+    return _atomic_write(
+        out / "report.md", ("\n".join(lines) + "\n").encode(), overwrite=True
+    )
