@@ -49,6 +49,11 @@ nav:
   - G-buffer EXR format: gbuffer_format.md
   - Data generation: data_generation.md
   - Ambient occlusion: ao.md
+  - AO error study: ao_error_study.md
+  - Screen-space reflections: ssr.md
+  - Antialiasing: aa.md
+  - Depth of field: dof.md
+  - Fitting: fitting.md
   - Reference tests: reference_tests.md
   - Dependencies: dependencies.md
   - Benchmarks: benchmarks.md

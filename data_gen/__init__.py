@@ -12,6 +12,9 @@ Main entry points:
 - `render_ao(mi_scene, gbuffer, camera, radii=...)`: that ambient visibility
   and its standard error at a G-buffer's points (no files); `read_ao(path)`
   reads `ref_ao.exr` back without Mitsuba.
+- `render_ssr(mi_scene, gbuffer, camera, spp=...)`: ray-traced reflections
+  along the G-buffer's GGX lobes (`refs=("beauty", "ssr")` writes
+  `ref_ssr.exr`); `read_ssr(path)` reads it back without Mitsuba.
 - `render_gbuffer(scene, sensor)`: an `ssfx.GBuffer` and `ssfx.Camera` from a
   loaded Mitsuba scene and sensor (no files).
 - `load_frame(scene, index, resolution)`: a loaded scene, sensor and frame
@@ -57,6 +60,7 @@ from .scenes import (
     get_scene as get_scene,
     list_scenes as list_scenes,
 )
+from .ssr import read_ssr as read_ssr, render_ssr as render_ssr
 from .variant import choose_variant as choose_variant, set_variant as set_variant
 
 

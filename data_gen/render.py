@@ -8,6 +8,9 @@ Layout::
         ref_dof.exr          thin-lens reference (depth_range, unjittered frames)
         ref_ao.exr           ray-traced ambient visibility (refs with "ao"): layers
                              av_r<R>, stderr_r<R> per radius (data_gen.ao)
+        ref_ssr.exr          ray-traced reflections (refs with "ssr"), at the frame's
+                             spp: radiance, radiance_visible, stderr, hit,
+                             on_screen, visible, reflective (data_gen.ssr)
         meta.json            written last: its presence marks a complete frame
         preview_beauty.png, preview_normal.png, preview_depth.png, preview_ao.png
 
@@ -34,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from . import ao as _ao
+from . import aa as _aa, ao as _ao, dof as _dof, ssr as _ssr
 from .beauty import DEFAULT_PASSES, pass_seed, render_reference
 from .scenes import Frame, SceneSource, XmlScene, get_scene
 from .variant import set_variant
@@ -49,16 +52,24 @@ OUTPUT_FILES = (
     "ref_beauty.exr",
     "ref_dof.exr",
     "ref_ao.exr",
+    "ref_aa.exr",
+    "ref_taa.exr",
+    "ref_ssr.exr",
     "preview_beauty.png",
     "preview_normal.png",
     "preview_depth.png",
     "preview_ao.png",
 )
 MATCH_KEYS = ("format_version", "scene_hash", "resolution", "spp", "passes", "seed")
-REFS = ("beauty", "ao")
+REFS = ("beauty", "ao", "aa", "taa", "dof", "ssr")
 """The references `render_scene(refs=...)` can render. `beauty` (and the
 thin-lens `dof` of scenes that define one) always: it is the frame's
-path-traced image; `ao` adds `ref_ao.exr`."""
+path-traced image; `ao` adds `ref_ao.exr`; `aa` adds `ref_aa.exr` (aliased
+point samples + supersampled image, `data_gen.aa`); `taa` also `ref_taa.exr`
+(the unjittered supersampled image; implies `aa`); `dof` asks for the
+thin-lens `ref_dof.exr` explicitly (an error for a scene without thin-lens
+settings; `data_gen.dof`); `ssr` adds `ref_ssr.exr` (ray-traced
+reflections, `data_gen.ssr`)."""
 
 
 class FrameConflictError(ValueError):
@@ -208,48 +219,6 @@ class _SceneCache:
         return self.scene
 
 
-def _render_dof(
-    scene, frame, folder, dof, resolution, spp, seed, passes, camera, attrs
-):
-    """The thin-lens reference of an unjittered frame (`ref_dof.exr`)."""
-    from ssfx.io import write_image
-
-    from .camera import make_sensor
-
-    unjittered = tuple(frame.jitter_px) == (0.0, 0.0)
-    if not unjittered or tuple(frame.camera.principal_point) != (0.0, 0.0):
-        return {
-            "file": None,
-            "skipped": "Mitsuba's thinlens takes no principal point offset "
-            "(jittered frame)",
-        }
-    thin = make_sensor(frame.camera, resolution, spp=spp, thin_lens=dof)
-    image, err = render_reference(
-        scene, thin, spp=spp, seed=seed, frame=frame.index, passes=passes, tag="dof"
-    )
-    write_image(
-        folder / "ref_dof.exr",
-        image,
-        camera=camera,
-        layers={} if err is None else {"stderr": err},
-        overwrite=True,
-        attributes={
-            **attrs,
-            "data_gen.reference": "dof",
-            "data_gen.apertureRadius": float(dof["aperture_radius"]),
-            "data_gen.focusDistance": float(dof["focus_distance"]),
-        },
-    )
-    return {
-        "file": "ref_dof.exr",
-        "aperture_radius": float(dof["aperture_radius"]),
-        "focus_distance": float(dof["focus_distance"]),
-        "lens": "thin lens: uniform disk aperture at the camera origin, focus "
-        "plane at view_z = focus_distance (pinhole camera otherwise)",
-        "stderr_layer": "stderr" if err is not None else None,
-    }
-
-
 def render_frame(
     source: SceneSource,
     frame: Frame,
@@ -386,12 +355,32 @@ def render_frame(
         }
     times["write"] = time.perf_counter() - t
 
+    if "aa" in refs or "taa" in refs:  # aliased + supersampled (data_gen.aa)
+        t = time.perf_counter()
+        references.update(
+            _aa.render_and_write(
+                scene, frame, folder, refs=refs, resolution=resolution, spp=spp,
+                seed=seed, camera=camera, attributes=attrs,
+            )
+        )  # fmt: skip
+        times["aa"] = time.perf_counter() - t
+
+    if "ssr" in refs:  # ray-traced reflections (data_gen.ssr)
+        t = time.perf_counter()
+        references.update(
+            _ssr.render_and_write(scene, frame, folder, gbuffer=gbuffer,
+                                  camera=camera, seed=seed, attributes=attrs,
+                                  spp=max(spp, 2))
+        )  # fmt: skip
+        times["ssr"] = time.perf_counter() - t
+
     dof = frame.references.get("dof")
     if dof is not None:
         t = time.perf_counter()
-        references["dof"] = _render_dof(
+        references["dof"] = _dof.render_dof(
             scene, frame, folder, dof, resolution, spp, seed, passes, camera, attrs
         )
+        expected["refs"] = list(check_refs([*expected["refs"], "dof"]))
         times["dof"] = time.perf_counter() - t
 
     files = [r["file"] for r in references.values() if r.get("file")]
@@ -516,6 +505,7 @@ def render_scene(
     if count < 1:
         raise ValueError(f"frames must be >= 1, got {frames!r}")
     frame_specs = [source.frame(i) for i in range(count)]  # loads an XML file
+    _dof.require(source.name, frame_specs, refs)
     if resolution is None:
         resolution = source.film_size or DEFAULT_RESOLUTION
     resolution = _check_resolution(resolution)

@@ -694,6 +694,59 @@ def _textured(index: int):
         "bsdf": _tex_diffuse(_skimage_texture("grass"), 2.0),
     }
     cam = _camera([0.4, 1.3, 2.6], [0.0, 0.5, -0.4], 60)
+    # The same lens as depth_range: a second thin-lens scene, so that a depth
+    # of field fitted on one can be evaluated on the other.
+    return d, cam, {"dof": dict(DEPTH_RANGE_DOF)}, {}
+
+
+def _ssr_wall(index: int):
+    """A mirror floor facing a textured wall, for screen-space reflections.
+
+    The wall (scikit-image's astronaut and brick) fills the upper frame, so the
+    floor's reflection of its lower part is on screen; a glossy ball
+    (roughconductor, alpha 0.2) and a rough plastic box stand on the floor,
+    and a diffuse plate above the frame is seen only in the mirror.
+    """
+    d = _base(6)
+    d["sky"] = {"type": "constant", "radiance": _rgb(0.5)}
+    d["light"] = _area_light([0.0, 3.0, 1.0], [1.5, 1.5], 10.0)
+    d["floor"] = _floor(
+        2.5,
+        {"type": "conductor", "material": "none", "specular_reflectance": _rgb(0.9)},
+    )
+    d["wall"] = {
+        "type": "rectangle",
+        "to_world": T.translate([0.0, 1.25, -1.5]) @ T.scale([2.5, 1.25, 1.0]),
+        "bsdf": _tex_diffuse(_skimage_texture("brick"), 2.0),
+    }
+    d["poster"] = {
+        "type": "rectangle",
+        "to_world": T.translate([-0.3, 0.8, -1.49]) @ T.scale([0.6, 0.6, 1.0]),
+        "bsdf": _tex_diffuse(_skimage_texture("astronaut")),
+    }
+    d["ball_glossy"] = _sphere(
+        [0.75, 0.3, -0.4],
+        0.3,
+        {"type": "roughconductor", "material": "Al", "alpha": 0.2},
+    )
+    d["box"] = _box(
+        [-0.9, 0.25, 0.2],
+        [0.4, 0.5, 0.4],
+        {
+            "type": "roughplastic",
+            "diffuse_reflectance": _rgb([0.7, 0.3, 0.1]),
+            "alpha": 0.1,
+        },
+        25,
+    )
+    d["overhead"] = {
+        "type": "rectangle",
+        "to_world": T.translate([0.0, 2.6, 0.3])
+        @ T.rotate([1, 0, 0], 90)
+        @ T.scale([0.8, 0.5, 1.0]),
+        "bsdf": _diffuse([0.2, 0.7, 0.3]),
+    }
+    cam = _camera([0.1, 1.0, 2.6], [0.0, 0.6, -1.5], 60)
     return d, cam, {}, {}
 
 
@@ -730,6 +783,12 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
             "sphere: temporal antialiasing",
             _camera_path,
             default_frames=CAMERA_PATH_FRAMES,
+        ),
+        BuiltinScene(
+            "ssr",
+            "mirror floor facing a textured wall, a glossy ball and box, a plate "
+            "above the frame: screen-space reflections",
+            _ssr_wall,
         ),
         BuiltinScene(
             "textured",

@@ -16,10 +16,12 @@
    default parameters on every scene's first frame and scores them against the
    ray-traced ambient visibility rendered with the same definition (MSE and
    SSIM over surface pixels, per reference radius); writes an image per scene.
-5. Writes `report.md`, `summary.json` and `contact_sheet.png` under `--out` and
+5. Fits every effect that has a fitting task and a plan (`experiments/fitting.py`)
+   on a train split of the scenes, by a gradient solver and by the XeGTAO-style
+   grid search, and evaluates both against the defaults on held-out scenes;
+   one report per effect under `fit/<effect>/`.
+6. Writes `report.md`, `summary.json` and `contact_sheet.png` under `--out` and
    prints where they are.
-
-Effects and fitting plug into this job as they land (see the issues).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ import numpy as np
 
 import ssfx
 import ssfx.io
+
+from . import fitting
 
 DEFAULT_RESOLUTION = (128, 96)
 DEFAULT_SPP = 64
@@ -63,6 +67,11 @@ def _parse_args(argv):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--force", action="store_true", help="re-render frames made with other settings"
+    )
+    parser.add_argument(
+        "--fit",
+        default="all",
+        help="effects to fit (comma-separated tasks, 'all' or 'none')",
     )
     return parser.parse_args(argv)
 
@@ -231,14 +240,19 @@ def _write_atomic(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def _render(names, scene_root: Path, resolution, args) -> dict[str, list[Path]]:
+def _render(
+    names, scene_root: Path, resolution, args, extra_refs, frame_counts
+) -> dict[str, list[Path]]:
     import data_gen
 
     frames_by_scene: dict[str, list[Path]] = {}
     for name in names:
+        wanted = {"beauty", "ao"} | extra_refs.get(name, set())
+        refs = tuple(r for r in data_gen.REFS if r in wanted)
         print(
             f"[ssfx demo] rendering {name} at {resolution[0]}x{resolution[1]}, "
-            f"{args.spp} spp, AO radii {AO_RADII} at {AO_SPP} spp"
+            f"{args.spp} spp, refs {','.join(refs)}, AO radii {AO_RADII} at "
+            f"{AO_SPP} spp"
         )
         frames_by_scene[name] = [
             Path(p)
@@ -248,7 +262,8 @@ def _render(names, scene_root: Path, resolution, args) -> dict[str, list[Path]]:
                 resolution=resolution,
                 spp=args.spp,
                 seed=args.seed,
-                refs=("beauty", "ao"),
+                refs=refs,
+                frames=frame_counts.get(name),
                 ao_radii=AO_RADII,
                 ao_spp=AO_SPP,
                 force=args.force,
@@ -273,9 +288,38 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     scene_root = out / "scenes"
 
+    planned = fitting.planned_tasks()
+    fit_tasks = (
+        planned
+        if args.fit == "all"
+        else []
+        if args.fit == "none"
+        else [t.strip() for t in args.fit.split(",") if t.strip()]
+    )
+    unknown = [t for t in fit_tasks if t not in planned]
+    if unknown:
+        print(
+            f"error: --fit: no plan for {', '.join(unknown)} (planned: "
+            f"{', '.join(planned)})",
+            file=sys.stderr,
+        )
+        return 2
+    if args.scenes != "all":
+        fit_tasks = [
+            t
+            for t in fit_tasks
+            if set(fitting.PLAN[t].train + fitting.PLAN[t].heldout) <= set(names)
+        ]
     started = time.perf_counter()
     try:
-        frames_by_scene = _render(names, scene_root, (width, height), args)
+        frames_by_scene = _render(
+            names,
+            scene_root,
+            (width, height),
+            args,
+            fitting.scene_refs(fit_tasks),
+            fitting.scene_frames(fit_tasks),
+        )
     except data_gen.FrameConflictError as e:
         print(f"error: {e}", file=sys.stderr)
         print(f"error: rerun with --force or another --out than {out}", file=sys.stderr)
@@ -319,6 +363,24 @@ def main(argv=None) -> int:
     _contact_sheet(
         [frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png"
     )
+    fit_rows = []
+    for task in fit_tasks:
+        print(f"[ssfx demo] fitting {task}")
+        row = fitting.fit_task(task, frames_by_scene, out / "fit")
+        g = row["gradient"]
+        print(
+            f"[ssfx demo]   {task}: held-out loss {row['defaults']['heldout']:.4g} "
+            f"(defaults) -> {g['heldout']:.4g} ({g['solver']}, "
+            f"{g['effect_evaluations']} effect evaluations, {g['seconds']:.0f} s)"
+            + (
+                f"; grid {row['grid']['heldout']:.4g} "
+                f"({row['grid']['effect_evaluations']} evaluations, "
+                f"{row['grid']['seconds']:.0f} s)"
+                if "grid" in row
+                else ""
+            )
+        )
+        fit_rows.append(row)
     total_s = time.perf_counter() - started
 
     summary = {
@@ -331,9 +393,10 @@ def main(argv=None) -> int:
         "jax_backend": jax.default_backend(),
         "rows": rows,
         "ao": ao_rows,
+        "fit": fit_rows,
     }
     _write_atomic(out / "summary.json", json.dumps(summary, indent=2))
-    _write_atomic(out / "report.md", _report(summary))
+    _write_atomic(out / "report.md", _report(summary, out))
     print(
         f"[ssfx demo] {len(all_frames)} frames in {total_s:.1f} s "
         f"(rendering {render_s:.1f} s)"
@@ -342,7 +405,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _report(summary: dict) -> str:
+def _report(summary: dict, out: Path) -> str:
     w, h = summary["resolution"]
     lines = [
         "# ssfx demo report",
@@ -408,6 +471,8 @@ def _report(summary: dict) -> str:
                 f"| {r['scene']} | {r['radius']:g} | {r['method']} | {r['mse']:.4f} | "
                 f"{r['bias']:+.3f} | {r['ssim']:.3f} | {r['seconds']:.2f} |"
             )
+    if summary.get("fit"):
+        lines += ["", *fitting.report_lines(summary["fit"], out)]
     return "\n".join(lines) + "\n"
 
 

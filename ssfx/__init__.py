@@ -4,7 +4,7 @@ Public names are re-exported here; modules whose names start with `_` are
 private.
 """
 
-from . import ao as ao
+from . import aa as aa, ao as ao, dof as dof, fit as fit, io as io, ssr as ssr
 from ._camera import Camera as Camera
 from ._gbuffer import GBuffer as GBuffer
 from ._safe import (

@@ -6,6 +6,8 @@
                 [--refs beauty[,ao]] [--ao-radius R[,R...]]
                 [--ao-falloff constant|linear|smooth] [--ao-spp N]
     ssfx info FILE.exr [--json]
+    ssfx fit EFFECT --train DIR... [--heldout DIR...] --out DIR [...]
+    ssfx eval EFFECT --data DIR... [--params P.json] --out DIR
 
 `render` needs Mitsuba (through `data_gen`, imported only by that command);
 `scenes` and `info` do not. Errors are one line on stderr and a non-zero exit
@@ -84,7 +86,7 @@ def _seed(text: str) -> int:
 
 # Copies of data_gen.REFS and data_gen.ao.FALLOFFS (a test keeps them equal), so
 # that building the parser imports no data_gen (scipy, ...) for `info`/`scenes`.
-_REFS = ("beauty", "ao")
+_REFS = ("beauty", "ao", "aa", "taa", "dof", "ssr")
 _FALLOFFS = ("constant", "linear", "smooth")
 
 
@@ -130,6 +132,10 @@ def _build_parser() -> _Parser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     sub.add_parser("scenes", help="list the built-in scenes")
+
+    from .fit._command import add_parsers as _add_fit_parsers
+
+    _add_fit_parsers(sub)
 
     render = sub.add_parser(
         "render",
@@ -198,8 +204,15 @@ def _build_parser() -> _Parser:
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     apply = sub.add_parser("apply", help="run an effect on a G-buffer, write an EXR")
-    apply.add_argument("effect", choices=["ao"], help="effect family")
-    apply.add_argument("--method", required=True, help="ssao, hbao or gtao")
+    apply.add_argument(
+        "effect", choices=["ao", "ssr", "mlaa", "taa", "dof"], help="effect family"
+    )
+    apply.add_argument("--method", help="ssao, hbao or gtao (ao only)")
+    apply.add_argument(
+        "--color",
+        metavar="FILE.exr",
+        help="lit colour buffer for ssr (default: ref_beauty.exr next to the G-buffer)",
+    )
     apply.add_argument(
         "--gbuffer", required=True, metavar="PATH", help="gbuffer.exr or a frame folder"
     )
@@ -390,6 +403,14 @@ def _cmd_apply(args) -> int:
         raise _UsageError(f"{out} exists (use --force to overwrite)")
     if not out.parent.is_dir():
         raise _UsageError(f"output folder {out.parent} does not exist")
+    if args.effect == "ssr":
+        return _cmd_apply_ssr(args, out)
+    if args.effect == "dof":
+        return _cmd_apply_dof(args, out)
+    if args.effect in ("mlaa", "taa"):
+        return _cmd_apply_aa(args, out)
+    if args.method is None:
+        raise _UsageError("apply ao needs --method ssao, hbao or gtao")
     try:
         written = apply_ao(
             Path(args.gbuffer),
@@ -408,8 +429,90 @@ def _cmd_apply(args) -> int:
     return 0
 
 
+def _cmd_apply_aa(args, out: Path) -> int:
+    from ssfx._apply import apply_aa
+    from ssfx.io import ExrError
+
+    try:
+        written = apply_aa(
+            Path(args.gbuffer),
+            out,
+            method=args.effect,
+            color=None if args.color is None else Path(args.color),
+            params=None if args.params is None else Path(args.params),
+            config=None if args.config is None else Path(args.config),
+            overwrite=args.force,
+        )
+    except ExrError as e:
+        _error("apply", str(e))
+        return EXIT_FAILURE
+    except ValueError as e:  # bad --gbuffer, --color, --params or --config
+        raise _UsageError(str(e)) from None
+    print(f"wrote {written}")
+    return 0
+
+
+def _cmd_apply_dof(args, out: Path) -> int:
+    from ssfx._apply import apply_dof
+    from ssfx.io import ExrError
+
+    try:
+        written = apply_dof(
+            Path(args.gbuffer),
+            out,
+            color=None if args.color is None else Path(args.color),
+            params=None if args.params is None else Path(args.params),
+            config=None if args.config is None else Path(args.config),
+            overwrite=args.force,
+        )
+    except ExrError as e:
+        _error("apply", str(e))
+        return EXIT_FAILURE
+    except ValueError as e:  # bad --color, --params or --config
+        raise _UsageError(str(e)) from None
+    print(f"wrote {written}")
+    return 0
+
+
+def _cmd_apply_ssr(args, out: Path) -> int:
+    from ssfx._apply import apply_ssr
+    from ssfx.io import ExrError
+
+    try:
+        written = apply_ssr(
+            Path(args.gbuffer),
+            out,
+            color=None if args.color is None else Path(args.color),
+            params=None if args.params is None else Path(args.params),
+            config=None if args.config is None else Path(args.config),
+            overwrite=args.force,
+        )
+    except ExrError as e:
+        _error("apply", str(e))
+        return EXIT_FAILURE
+    except ValueError as e:  # bad --color, --params or --config
+        raise _UsageError(str(e)) from None
+    print(f"wrote {written}")
+    return 0
+
+
+def _cmd_fit(command: str, args) -> int:
+    from ssfx.fit._command import run_eval, run_fit
+    from ssfx.io import ExrError
+
+    try:
+        return (run_fit if command == "fit" else run_eval)(args)
+    except ExrError as e:
+        _error(command, str(e))
+        return EXIT_FAILURE
+    except (ValueError, TypeError) as e:  # bad frames, params or fields
+        raise _UsageError(str(e)) from None
+
+
 _COMMANDS = {
     "scenes": _cmd_scenes,
+    "fit": lambda args: _cmd_fit("fit", args),
+    "eval": lambda args: _cmd_fit("eval", args),
     "render": _cmd_render,
     "info": _cmd_info,
     "apply": _cmd_apply,

@@ -302,12 +302,12 @@ def test_weighted_losses_ignore_zero_weight_pixels():
 
 
 def test_fitted_ao_lowers_heldout_error_on_committed_references():
-    """Fit SSAO on the crease frame (3 radii), evaluate on the mirror frame."""
-    train = F.load_frames("ssao", [REFERENCES / "crease"])
-    heldout = F.load_frames("ssao", [REFERENCES / "mirror"])
-    r = F.fit("ssao", None, train, heldout=heldout, fields=("radius", "intensity"),
-              max_steps=10)  # fmt: skip
-    assert r.loss < r.loss0
+    """Fit HBAO on the crease frame (3 radii), evaluate on the mirror frame."""
+    train = F.load_frames("hbao", [REFERENCES / "crease"])
+    heldout = F.load_frames("hbao", [REFERENCES / "mirror"])
+    r = F.fit("hbao", None, train, heldout=heldout, max_steps=6)
+    assert r.loss < 0.5 * r.loss0
     before, after = r.heldout_loss0.mean(), r.heldout_loss.mean()
-    # Measured at commit time: 0.00989 -> 0.00953 (LM, 10 steps).
-    assert after < 0.99 * before, (before, after, r.values)
+    # Measured at commit time (LM, 6 steps): train 0.0206 -> 0.0055, held-out
+    # mirror 0.0116 -> 0.0093.
+    assert after < 0.9 * before, (before, after, r.values)

@@ -6,7 +6,13 @@ parameters with the metrics of `ssfx.testing`.
 """
 
 from ._domain import Domain as Domain
-from ._evaluate import evaluate as evaluate, load_frames as load_frames
+from ._evaluate import (
+    METRICS as METRICS,
+    evaluate as evaluate,
+    find_frames as find_frames,
+    load_frames as load_frames,
+    predict as predict,
+)
 from ._fit import (
     SOLVERS as SOLVERS,
     FitError as FitError,
@@ -23,6 +29,11 @@ from ._losses import (
     RelMSE as RelMSE,
     get_loss as get_loss,
     ssim_map as ssim_map,
+)
+from ._report import (
+    load_params as load_params,
+    save_params as save_params,
+    write_report as write_report,
 )
 from ._task import (
     Sample as Sample,

@@ -79,12 +79,16 @@ def load_frames(
                 f"task {task.name!r}: load must return a list or dict of Samples, "
                 f"got {type(loaded).__name__}"
             )
-        if not items:
-            raise ValueError(f"task {task.name!r} made no sample of {path}")
+        # A frame may make no sample (TAA: frames before a full window).
         for name, s in items.items():
             if name in samples:
                 raise ValueError(f"two frames are both called {name!r}")
             samples[name] = s
+    if not samples:
+        raise ValueError(
+            f"task {task.name!r} made no sample of the frames under "
+            f"{', '.join(map(str, folders))}"
+        )
     return samples
 
 

@@ -90,9 +90,10 @@ class FitResult:
     - `params`: the fitted `Params` (unfitted fields as in `params0`).
     - `params0`, `fields`: the start and the fitted field names.
     - `loss`, `loss0`: training loss at `params` and at `params0`.
-    - `history`: `(m, 2)` array of `(objective evaluations so far, loss)`,
-      one row per evaluation of the objective over the training batch (for
-      optax, per step on its minibatch).
+    - `history`: `(m, 3)` array of `(objective evaluations so far, loss,
+      seconds since the solve started)`, one row per evaluation of the
+      objective over the training batch (for optax, per step on its
+      minibatch). The first row's seconds are mostly compilation.
     - `evaluations`: objective evaluations (each runs the effect on every
       training frame, or on a minibatch); `effect_evaluations`: effect runs
       (frames), the cost measure the grid search is compared by.
@@ -333,6 +334,8 @@ class _Recorder:
 
     def __init__(self, progress: bool, label: str):
         self.values: list[float] = []
+        self.times: list[float] = []
+        self.start = time.perf_counter()
         self.bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -341,8 +344,10 @@ class _Recorder:
 
     def __call__(self, value) -> None:
         v = np.asarray(value, dtype=np.float64).reshape(-1)
+        now = time.perf_counter() - self.start
         for x in v:
             self.values.append(float(x))
+            self.times.append(now)
             if self.bar is not None:
                 self.bar.update(1)
                 self.bar.set_postfix(loss=f"{float(x):.4g}", refresh=False)
@@ -372,6 +377,7 @@ def fit(
     devices: Sequence[jax.Device] | None = None,
     rtol: float = 1e-5,
     atol: float = 1e-8,
+    damping0: float = 1e-2,
     progress: bool = False,
     throw: bool = True,
 ) -> FitResult:
@@ -398,6 +404,10 @@ def fit(
     - `batch_size`: frames per optax step (default: all).
     - `devices`: devices to shard the frames over (default `jax.devices()`).
     - `rtol`, `atol`: convergence tolerances of named optimistix solvers.
+    - `damping0`: initial Levenberg-Marquardt damping relative to the largest
+      diagonal entry of `J^T J` (Nielsen's tau): the residuals are scaled so
+      that optimistix's unit initial damping means this (see
+      `_residual_scale`). Least-squares solvers only.
     - `progress`: show a progress bar of objective evaluations.
     - `throw`: raise `FitError` when the solver fails (reaching `max_steps`
       is not a failure: see `FitResult.converged`) or the fitted values are
@@ -456,12 +466,12 @@ def fit(
     def record(value):
         jax.debug.callback(recorder, value)
 
-    def residuals(z, data: Sample):
+    def residuals(z, data: Sample, scale=1.0):
         params = domain.to_params(z, params0)
         pred = _predict(apply, params, data.inputs, key)
         r = loss.residuals(pred, data.target, data.weight)
         record(jnp.sum(r**2))
-        return r
+        return r * scale
 
     def objective(z, data: Sample):
         params = domain.to_params(z, params0)
@@ -474,8 +484,14 @@ def fit(
     steps, result, per_eval_frames = 0, "successful", n_train
     try:
         if isinstance(solver, optx.AbstractLeastSquaresSolver):
+            scale = _residual_scale(residuals, z0, batch, damping0)
             sol = optx.least_squares(
-                residuals, solver, z0, args=batch, max_steps=max_steps, throw=False
+                lambda z, data: residuals(z, data, scale),
+                solver,
+                z0,
+                args=batch,
+                max_steps=max_steps,
+                throw=False,
             )
             z, steps, result = sol.value, int(sol.stats["num_steps"]), _result(sol)
         elif isinstance(solver, optx.AbstractMinimiser):
@@ -510,10 +526,14 @@ def fit(
     evaluations = len(recorder.values)
     history = (
         np.column_stack(
-            [np.arange(1, evaluations + 1), np.asarray(recorder.values, np.float64)]
+            [
+                np.arange(1, evaluations + 1),
+                np.asarray(recorder.values, np.float64),
+                np.asarray(recorder.times, np.float64),
+            ]
         )
         if evaluations
-        else np.zeros((0, 2))
+        else np.zeros((0, 3))
     )
 
     @eqx.filter_jit
@@ -557,6 +577,27 @@ def fit(
         heldout_loss=held1,
         devices=n_devices,
     )
+
+
+def _residual_scale(residuals, z0, batch, damping0: float):
+    """Residual scale that sets Levenberg-Marquardt's initial damping.
+
+    optimistix's LM damps with `lambda = 1 / step_size`, `step_size = 1` at
+    the start, and its classical trust region grows the step only when the
+    quadratic model predicts the decrease to 99%: on the losses of image
+    effects (`J^T J` ~ 1e-3..1e-1 for MSE) it crawled, each step a few percent
+    of the Gauss-Newton step (measured: HBAO lost 2% of its loss per step for
+    40 steps). Scaling the residuals by `s` scales `J^T J` by `s^2`, so
+    `s^2 = 1 / (damping0 * max diag J^T J)` starts the damping at
+    `damping0 * max diag J^T J`: Nielsen's initialisation (tau = damping0).
+    The minimiser is unchanged; the recorded losses are unscaled.
+    """
+    jac = jax.jit(jax.jacfwd(residuals))(z0, batch)
+    diag = jnp.sum(jnp.reshape(jac, (-1, z0.shape[0])) ** 2, axis=0)
+    peak = float(jnp.max(diag))
+    if not math.isfinite(peak) or peak <= 0:
+        return 1.0
+    return 1.0 / math.sqrt(damping0 * peak)
 
 
 def _result(sol) -> str:

@@ -222,7 +222,7 @@ def error_figure(
 # -- the page ---------------------------------------------------------------------
 
 
-def _fmt(x: float) -> str:
+def _fmt(x) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return str(x)
     if isinstance(x, int):
@@ -310,6 +310,9 @@ def write_report(
             "effect_evaluations": r.effect_evaluations,
             "steps": r.steps,
             "seconds": r.seconds,
+            "first_evaluation_seconds": float(r.history[0, 2])
+            if len(r.history)
+            else None,
             "result": r.result,
             "devices": r.devices,
             "train_frames": dict(
@@ -344,6 +347,7 @@ def write_report(
             "-",
             "-",
             "-",
+            "-",
         ]
     ]
     for label, r in results.items():
@@ -357,6 +361,7 @@ def write_report(
                 r.effect_evaluations,
                 r.steps,
                 f"{r.seconds:.1f}",
+                f"{r.history[0, 2]:.1f}" if len(r.history) else "-",
                 r.result,
             ]
         )
@@ -371,6 +376,7 @@ def write_report(
                 "effect evals",
                 "steps",
                 "seconds",
+                "first eval at (s)",
                 "result",
             ],
             rows,
@@ -380,7 +386,8 @@ def write_report(
         "",
         "Effect evaluations count frames: one objective evaluation runs the "
         "effect once per training frame (its gradient or Jacobian comes with it "
-        "for the gradient-based solvers; seconds include compilation).",
+        "for the gradient-based solvers). Seconds include compilation, most of "
+        "which comes before the first evaluation.",
         "",
     ]
     lines += ["## Parameters", ""]

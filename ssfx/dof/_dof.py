@@ -1,0 +1,528 @@
+"""Depth of field: a thin-lens circle of confusion and a depth-aware gather blur.
+
+The lens is Mitsuba's `thinlens` (see DESIGN.md): a uniform disk aperture of
+radius `A` (world units) at the camera origin and a focus *plane* at
+`view_z = F`. A point at view depth `z` images to a disk of radius
+
+    coc_px(z) = A * f_px * |1/F - 1/z|,      f_px = W / (2 tan(fov_x / 2))
+
+pixels. `circle_of_confusion` returns it signed: negative in front of the focus
+plane (the near field), positive behind it (the far field); sky (`z = inf`)
+gets the far limit `A f_px / F`, never `nan`.
+
+The blur is a *scatter-as-gather* over every integer pixel offset of the
+square of half-width `max_radius_px + 1` (those beyond that distance weigh 0),
+so it has no noise and no sampling
+pattern (`key` is accepted for the library's uniform signature and unused).
+Tap `q` at distance `r` from pixel `p` spreads its colour uniformly over its
+own disk; `p` receives it with weight
+
+    w(p, q) = cov(r, c_eff) / area(c_q),
+    cov(r, c) = clip((c - r) / edge_px + 1/2, 0, 1),
+
+where `area(c) = sum over offsets d of cov(|d|, c)` makes each tap's weights sum
+to 1 (energy conservation, exact on the discrete grid), and `edge_px` is the
+width of the disk's anti-aliased rim (the bokeh is a disk with a linear rim).
+The depth-aware part follows Scheuermann 2004: a tap *behind* `p` spreads
+over `p` with `p`'s own circle of confusion, not its own,
+
+    c_far  = c_q + b * (c_p - c_q),            (far field)
+    c_near = c_q - b * max(c_q - c_p, 0),      (near field: at most c_p)
+    b = sigmoid(dz / depth_softness),
+
+with `dz = (1/z_p - 1/z_q) / max(1/z_p, 1/z_q)` the relative inverse-depth
+difference (positive when `q` is behind). So blurred background never spills
+onto an in-focus object (`c_p = 0`), a sharp foreground (small `c_q`) never
+reaches past its own rim, and behind a blurred near-field pixel the far field
+gathers the background within `c_p`: the background that the blurred
+foreground hides in the pinhole image but the lens sees around it.
+
+Near and far fields (Jimenez 2014): taps are split by the side of the focus
+plane, `near(q) = clip(1/2 - s_q / near_transition_px, 0, 1)` with `s_q` the
+signed CoC. The near field is *scattered over* the far field: its summed weight
+at `p` is the fraction of `p` that blurred foreground covers,
+`alpha = min(sum near w, 1)`, so a blurred foreground object fades out across
+its silhouette on both sides, as in a thin-lens render, instead of stopping at
+it. The far field is a normalised gather (`p` itself always counts, so it is
+never empty):
+
+    out = near_sum / max(near_weight, 1) + (1 - alpha) * far_sum / far_weight
+
+Properties that the tests check: a constant image stays constant; a pixel on
+the focus plane with nothing in front of it is unchanged; `A = 0` is the
+identity; the output is continuous and piecewise smooth in `A`, `F`, the
+blend parameters and the colour (the rim and the near/far ramp are linear
+clips), with gradient 0 in `A` and `F` where the CoC is clamped at
+`max_radius_px`.
+
+The *pre-filtered* variant (`DoFConfig(downsample=k)`, k = 2 or 4) runs the
+same gather on a `k x k` box-filtered (mip) image with CoCs divided by `k`, so
+the same taps reach `k` times farther, upsamples the result bilinearly and
+composites it over the full-resolution image where the CoC (or a neighbouring
+foreground's) exceeds about `k` pixels. It trades sharpness of small blurs for
+large radii at the cost of `1/k^2` of the taps.
+
+??? cite "References"
+
+    - T. Scheuermann, *Advanced Depth of Field*, GDC 2004 (gather with the
+      centre's CoC limiting background samples).
+    - J. Jimenez, *Next Generation Post Processing in Call of Duty: Advanced
+      Warfare*, SIGGRAPH 2014 Advances in Real-Time Rendering (separate near
+      and far fields, the near field's coverage as its alpha, half-resolution
+      gathers).
+    - M. Potmesil and I. Chakravarty, *A Lens and Aperture Camera Model for
+      Synthetic Image Generation*, SIGGRAPH 1981 (the thin-lens circle of
+      confusion).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .._camera import Camera
+from .._checks import check_floating, check_shape, check_value
+from .._gbuffer import GBuffer
+
+#: The mip factors of the pre-filtered variant: powers of two, so that the
+#: box filter is one level of a mip pyramid; 4 already has 34% more error
+#: than 2 on the committed reference (docs/dof.md), so no larger factor.
+DOWNSAMPLE_FACTORS = (1, 2, 4)
+
+
+def _as_param(x) -> Array:
+    """`jnp.asarray`, floating, and never weakly typed (a new value never
+    recompiles; see `ssfx.ao.GTAOParams`)."""
+    x = jnp.asarray(x)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    return jnp.asarray(x, dtype=dtype)
+
+
+class DoFConfig(eqx.Module):
+    """Static settings of `dof` (changing one recompiles).
+
+    **Arguments:**
+
+    - `max_radius_px`: the largest circle of confusion the gather resolves, in
+      pixels of the gather's resolution; larger ones are clamped to it. The
+      gather reads every integer offset within `max_radius_px + 1`
+      (`(2 max_radius_px + 3)^2` taps, about 360 for the default 8), so its
+      cost grows with the square of this.
+    - `downsample`: 1 (full resolution), 2 or 4: the pre-filtered variant
+      gathers on a `downsample x downsample` box-filtered image, reaching
+      `downsample * max_radius_px` full-resolution pixels.
+    """
+
+    max_radius_px: int = eqx.field(static=True, default=8)
+    downsample: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        r = self.max_radius_px
+        if isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1:
+            raise ValueError(f"`max_radius_px` must be an integer >= 1, got {r!r}")
+        if self.downsample not in DOWNSAMPLE_FACTORS or isinstance(
+            self.downsample, bool
+        ):
+            raise ValueError(
+                f"`downsample` must be one of {DOWNSAMPLE_FACTORS}, "
+                f"got {self.downsample!r}"
+            )
+
+
+class DoFParams(eqx.Module):
+    """Continuous parameters of `dof` (new values never recompile).
+
+    **Arguments:**
+
+    - `aperture_radius`: radius `A` of the thin lens's disk aperture, world
+      units, `>= 0` (0 is a pinhole: the identity). Mitsuba's `thinlens`
+      `aperture_radius`. Default 0.01 (a generic start for fits; the
+      `depth_range` scene's reference uses 0.025).
+    - `focus_distance`: view depth `F` of the focus plane, world units, `> 0`
+      (a plane, as in Mitsuba's `thinlens` `focus_distance`). Default 2.
+    - `edge_px`: width of the bokeh disk's linear rim in pixels, in (0, 2]
+      (default 1: a disk box-filtered over one pixel; above 2 an in-focus
+      pixel would read its neighbours).
+    - `depth_softness`: width of the logistic "tap behind the pixel" test, in
+      units of relative inverse depth, `> 0` (default 0.05: taps 5% farther
+      count as behind with weight 0.73, 20% farther with 0.98).
+    - `near_transition_px`: width, in CoC pixels, of the ramp that splits taps
+      into the near field (in front of the focus plane) and the far field,
+      `> 0` (default 1: a tap within half a pixel of CoC of the focus plane is
+      partly in both, so in-focus pixels meet both fields continuously).
+    """
+
+    aperture_radius: Float[Array, ""] = eqx.field(converter=_as_param, default=0.01)
+    focus_distance: Float[Array, ""] = eqx.field(converter=_as_param, default=2.0)
+    edge_px: Float[Array, ""] = eqx.field(converter=_as_param, default=1.0)
+    depth_softness: Float[Array, ""] = eqx.field(converter=_as_param, default=0.05)
+    near_transition_px: Float[Array, ""] = eqx.field(converter=_as_param, default=1.0)
+
+    #: Open intervals of valid values, for fitting (softplus/sigmoid maps).
+    bounds: ClassVar[dict[str, tuple[float | None, float | None]]] = {
+        "aperture_radius": (0.0, None),
+        "focus_distance": (0.0, None),
+        "edge_px": (0.0, 2.0),
+        "depth_softness": (0.0, None),
+        "near_transition_px": (0.0, None),
+    }
+
+    def __check_init__(self):
+        for name, ok, what in self._rules():
+            check_shape(name, getattr(self, name), ())
+            check_value(name, ok, what, getattr(self, name))
+
+    def _rules(self):
+        """`(field, ok, expected)` per field; `dof` re-checks them at runtime."""
+        fin = {f: jnp.isfinite(getattr(self, f)) for f in _PARAM_FIELDS}
+        return (
+            (
+                "aperture_radius",
+                fin["aperture_radius"] & (self.aperture_radius >= 0),
+                "finite and non-negative",
+            ),
+            (
+                "focus_distance",
+                fin["focus_distance"] & (self.focus_distance > 0),
+                "finite and positive (in front of the camera)",
+            ),
+            ("edge_px", (self.edge_px > 0) & (self.edge_px <= 2), "in (0, 2]"),
+            (
+                "depth_softness",
+                fin["depth_softness"] & (self.depth_softness > 0),
+                "finite and positive",
+            ),
+            (
+                "near_transition_px",
+                fin["near_transition_px"] & (self.near_transition_px > 0),
+                "finite and positive",
+            ),
+        )
+
+
+_PARAM_FIELDS = (
+    "aperture_radius",
+    "focus_distance",
+    "edge_px",
+    "depth_softness",
+    "near_transition_px",
+)
+
+
+def _check_params_at_runtime(params: DoFParams) -> DoFParams:
+    # Construction checked concrete values; this catches traced ones (inside
+    # jit, grad or vmap), once, at the entry point.
+    for name, ok, what in params._rules():
+        value = eqx.error_if(
+            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
+        )
+        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
+    return params
+
+
+def _check_key(key) -> None:
+    if key is None:
+        return
+    dtype = getattr(key, "dtype", None)
+    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
+    if not ((typed and np.shape(key) == ()) or raw):
+        raise ValueError(
+            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
+            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
+        )
+
+
+def _check_params_type(params) -> None:
+    if not isinstance(params, DoFParams):
+        raise TypeError(f"`params` must be a DoFParams, got {type(params).__name__}")
+
+
+# -- the circle of confusion ---------------------------------------------------
+
+
+def _inverse_depth(view_z: Array, sky: Array | None = None) -> Array:
+    """`1 / view_z`, and exactly 0 at sky pixels (infinite, non-finite or
+    non-positive depth), with finite gradients (double `where`)."""
+    bad = ~jnp.isfinite(view_z) | (view_z <= 0)
+    if sky is not None:
+        bad = bad | sky
+    return jnp.where(bad, 0.0, 1.0 / jnp.where(bad, 1.0, view_z)).astype(view_z.dtype)
+
+
+def _signed_coc(inv_z: Array, camera: Camera, params: DoFParams) -> Array:
+    focal_px = camera.focal_px.astype(inv_z.dtype)
+    scale = params.aperture_radius.astype(inv_z.dtype) * focal_px
+    return scale * (1.0 / params.focus_distance.astype(inv_z.dtype) - inv_z)
+
+
+def circle_of_confusion(
+    view_z: Float[ArrayLike, "h w"], camera: Camera, params: DoFParams
+) -> Float[Array, "h w"]:
+    """Signed thin-lens circle of confusion radius, in pixels.
+
+    `A * f_px * (1/F - 1/z)`: negative in front of the focus plane (near
+    field), positive behind it (far field), 0 on it. Sky pixels (`view_z` inf,
+    non-finite or `<= 0`) get the far limit `A * f_px / F`. Not clamped.
+
+    **Arguments:**
+
+    - `view_z`: view-space depth (`GBuffer.view_z`), world units.
+    - `camera`: gives `f_px = width / (2 tan(fov_x / 2))`.
+    - `params`: `aperture_radius` and `focus_distance` are used.
+
+    **Returns:** the `(h, w)` signed radius in pixels.
+    """
+    view_z = jnp.asarray(view_z)
+    check_floating("view_z", view_z)
+    check_shape("view_z", view_z, camera.shape, "the camera's (height, width)")
+    _check_params_type(params)
+    params = _check_params_at_runtime(params)
+    return _signed_coc(_inverse_depth(view_z), camera, params)
+
+
+# -- the gather ------------------------------------------------------------------
+
+
+def _disk_offsets(max_radius_px: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """The half-width of the tap square and the distinct tap distances with
+    their multiplicities (for the per-pixel normaliser `area(c)`)."""
+    half = max_radius_px + 1  # cov vanishes beyond c + edge/2 <= max + 1
+    d = np.arange(-half, half + 1)
+    r2 = (d[:, None] ** 2 + d[None, :] ** 2).ravel()
+    r2 = r2[r2 < half**2]
+    values, counts = np.unique(r2, return_counts=True)
+    return half, np.sqrt(values.astype(np.float64)), counts
+
+
+def _coverage(r, c, edge):
+    """How much of the pixel at distance `r` a disk of radius `c` covers: a
+    linear rim of width `edge` centred on the disk's edge."""
+    return jnp.clip((c - r) / edge + 0.5, 0.0, 1.0)
+
+
+def _gather(
+    color: Array,  # (C, h, w)
+    inv_z: Array,  # (h, w), 0 at sky
+    coc: Array,  # (h, w) signed, pixels of this resolution, clamped
+    params: DoFParams,
+    max_radius_px: int,
+) -> tuple[Array, Array]:
+    """The near/far scatter-as-gather at one resolution.
+
+    **Returns:** the blurred `(C, h, w)` image and the near field's coverage
+    `alpha` `(h, w)`.
+    """
+    dtype = color.dtype
+    h, w = inv_z.shape
+    edge = params.edge_px.astype(dtype)
+    softness = params.depth_softness.astype(dtype)
+    transition = params.near_transition_px.astype(dtype)
+    half, radii, counts = _disk_offsets(max_radius_px)
+
+    c_abs = jnp.abs(coc)
+    area = jnp.zeros_like(c_abs)
+    for r, m in zip(radii, counts, strict=True):  # ~50 distinct distances
+        area = area + float(m) * _coverage(float(r), c_abs, edge)
+    inv_area = 1.0 / area  # >= cov(0, c) = 1/2 + c/edge > 0
+    near = jnp.clip(0.5 - coc / transition, 0.0, 1.0)
+
+    # Off-image taps read inv_area = 0: they carry no weight (dropped).
+    pad2 = ((half, half), (half, half))
+    p_color = jnp.pad(color, ((0, 0),) + pad2)
+    p_inv_z = jnp.pad(inv_z, pad2)
+    p_c = jnp.pad(c_abs, pad2)
+    p_inv_area = jnp.pad(inv_area, pad2)
+    p_near = jnp.pad(near, pad2)
+
+    offsets = jnp.arange(-half, half + 1, dtype=jnp.int32)
+
+    # Checkpointed: the row's backward pass then keeps only the carries of its
+    # taps, not their ~15 intermediate maps (30% faster gradients, measured).
+    @jax.checkpoint
+    def tap(carry, dx, band_col, band, dyf):
+        near_col, near_w, far_col, far_w = carry
+        start = half + dx
+        col_q = jax.lax.dynamic_slice_in_dim(band_col, start, w, axis=2)
+        inv_q, c_q, ia_q, n_q = (
+            jax.lax.dynamic_slice_in_dim(b, start, w, axis=1) for b in band
+        )
+        dxf = dx.astype(dtype)
+        r = jnp.sqrt(dyf * dyf + dxf * dxf)
+        # Relative inverse-depth difference, > 0 when q is behind p.
+        den = jnp.maximum(inv_z, inv_q)
+        dz = (inv_z - inv_q) / jnp.where(den > 0, den, 1.0)
+        behind = jax.nn.sigmoid(dz / softness)
+        # Near field: a tap behind p reaches at most p's own CoC.
+        c_near = c_q - behind * jnp.maximum(c_q - c_abs, 0.0)
+        # Far field: a tap behind p reaches exactly p's CoC (Scheuermann's
+        # limit behind far pixels; behind a blurred near pixel it fills in
+        # the background the foreground hides).
+        c_far = c_q + behind * (c_abs - c_q)
+        wn = _coverage(r, c_near, edge) * ia_q * n_q
+        wf = _coverage(r, c_far, edge) * ia_q * (1.0 - n_q)
+        return (
+            near_col + wn * col_q,
+            near_w + wn,
+            far_col + wf * col_q,
+            far_w + wf,
+        ), None
+
+    @jax.checkpoint
+    def row(carry, dy):
+        # One row of taps: a band of the padded maps, then a scan along it.
+        # Nested scans compile in seconds; the taps unrolled in Python took
+        # 20 s to compile under grad even at radius 5 (and ran no faster).
+        start = half + dy
+        band_col = jax.lax.dynamic_slice_in_dim(p_color, start, h, axis=1)
+        band = tuple(
+            jax.lax.dynamic_slice_in_dim(a, start, h, axis=0)
+            for a in (p_inv_z, p_c, p_inv_area, p_near)
+        )
+        dyf = dy.astype(dtype)
+        carry, _ = jax.lax.scan(
+            lambda c, dx: tap(c, dx, band_col, band, dyf), carry, offsets
+        )
+        return carry, None
+
+    zeros = jnp.zeros((h, w), dtype)
+    init = (jnp.zeros_like(color), zeros, jnp.zeros_like(color), zeros)
+    (near_col, near_w, far_col, far_w), _ = jax.lax.scan(row, init, offsets)
+
+    # p itself always belongs to the far field, so that it is never empty (its
+    # far weight is at least cov(0, c)/area > 0).
+    self_w = _coverage(0.0, c_abs, edge) * inv_area * near
+    far_col = far_col + self_w * color
+    far_w = far_w + self_w
+    far = far_col / far_w
+    alpha = jnp.minimum(near_w, 1.0)
+    out = near_col / jnp.maximum(near_w, 1.0) + (1.0 - alpha) * far
+    return out, alpha
+
+
+def _box_down(x: Array, k: int) -> Array:
+    """Mean over `k x k` blocks of the two trailing axes (edge-padded)."""
+    h, w = x.shape[-2:]
+    ph, pw = (-h) % k, (-w) % k
+    if ph or pw:
+        pad = [(0, 0)] * (x.ndim - 2) + [(0, ph), (0, pw)]
+        x = jnp.pad(x, pad, mode="edge")
+    hk, wk = x.shape[-2] // k, x.shape[-1] // k
+    x = x.reshape(x.shape[:-2] + (hk, k, wk, k))
+    return x.mean(axis=(-3, -1))
+
+
+def _up(x: Array, k: int, shape: tuple[int, int]) -> Array:
+    """Bilinear upsampling by `k` (pixel centres aligned), cropped to `shape`."""
+    hk, wk = x.shape[-2:]
+    big = jax.image.resize(x, x.shape[:-2] + (hk * k, wk * k), method="linear")
+    return big[..., : shape[0], : shape[1]]
+
+
+def _max3(x: Array) -> Array:
+    """3x3 maximum filter of an `(h, w)` map (edge-clamped)."""
+    p = jnp.pad(x, 1, mode="edge")
+    h, w = x.shape
+    out = x
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            out = jnp.maximum(out, p[dy : dy + h, dx : dx + w])
+    return out
+
+
+def dof(
+    color: Float[ArrayLike, "h w c"],
+    gbuffer: GBuffer,
+    camera: Camera,
+    params: DoFParams,
+    *,
+    config: DoFConfig = DoFConfig(),  # noqa: B008 (immutable, static)
+    key: PRNGKeyArray | None = None,
+) -> Float[Array, "h w c"]:
+    """Thin-lens depth of field of a pinhole image.
+
+    **Arguments:**
+
+    - `color`: the pinhole render, `(h, w, c)` linear radiance (any channel
+      count), the G-buffer's size.
+    - `gbuffer`: gives `view_z` and the sky mask (sky is infinitely far).
+    - `camera`: the pinhole camera of `color` (its focal length in pixels
+      scales the CoC; jitter is irrelevant to a blur).
+    - `params`: `DoFParams`, the lens and the blend parameters.
+    - `config`: `DoFConfig`, the gather's radius and mip level.
+    - `key`: accepted for the library's uniform signature; the gather is
+      deterministic and does not use it.
+
+    **Returns:** the `(h, w, c)` image as the thin lens would see it, same
+    dtype as `color`.
+
+    ??? cite "References"
+
+        Scheuermann, *Advanced Depth of Field*, GDC 2004; Jimenez, *Next
+        Generation Post Processing in Call of Duty: Advanced Warfare*,
+        SIGGRAPH 2014. See the module docstring for the estimator.
+    """
+    color = jnp.asarray(color)
+    check_floating("color", color)
+    if color.ndim != 3:
+        raise ValueError(f"`color` must have shape (h, w, c), got {color.shape}")
+    if not isinstance(gbuffer, GBuffer):
+        raise TypeError(f"`gbuffer` must be a GBuffer, got {type(gbuffer).__name__}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"`camera` must be a Camera, got {type(camera).__name__}")
+    if not isinstance(config, DoFConfig):
+        raise TypeError(f"`config` must be a DoFConfig, got {type(config).__name__}")
+    _check_params_type(params)
+    if tuple(gbuffer.shape) != tuple(camera.shape):
+        raise ValueError(
+            f"`gbuffer` has shape {tuple(gbuffer.shape)} but `camera` makes images "
+            f"of shape {tuple(camera.shape)} (height, width)"
+        )
+    if tuple(color.shape[:2]) != tuple(gbuffer.shape):
+        raise ValueError(
+            f"`color` has shape {tuple(color.shape)} but the G-buffer is "
+            f"{tuple(gbuffer.shape)} (height, width): they must agree"
+        )
+    _check_key(key)
+    params = _check_params_at_runtime(params)
+
+    dtype = color.dtype
+    view_z = gbuffer.view_z.astype(dtype)
+    inv_z = _inverse_depth(view_z, gbuffer.sky)
+    coc = _signed_coc(inv_z, camera, params)
+    planar = jnp.moveaxis(color, -1, 0)  # (C, h, w): image axes stay minor
+    k = config.downsample
+    radius = float(config.max_radius_px)
+    if k == 1:
+        coc = jnp.clip(coc, -radius, radius)
+        out, _ = _gather(planar, inv_z, coc, params, config.max_radius_px)
+    else:
+        low_color = _box_down(planar, k)
+        low_inv_z = _box_down(inv_z, k)
+        low_coc = jnp.clip(_signed_coc(low_inv_z, camera, params) / k, -radius, radius)
+        low, _ = _gather(low_color, low_inv_z, low_coc, params, config.max_radius_px)
+        blurred = _up(low, k, color.shape[:2])
+        # Where the low-resolution blur replaces the sharp image: the pixel's
+        # own CoC, or that of near-field neighbours that scatter over it (a
+        # 3x3 maximum at low resolution, as Jimenez's tile maximum), beyond
+        # about k full-resolution pixels.
+        low_near = _max3(jnp.maximum(-low_coc, 0.0))
+        near_up = _up(low_near[None], k, color.shape[:2])[0] * k
+        reach = jnp.maximum(jnp.abs(coc), near_up)
+        t = jnp.clip(reach / k, 0.0, 1.0)
+        out = planar + t * (blurred - planar)
+    return jnp.moveaxis(out, 0, -1).astype(dtype)
+
+
+__all__ = [
+    "DOWNSAMPLE_FACTORS",
+    "DoFConfig",
+    "DoFParams",
+    "circle_of_confusion",
+    "dof",
+]

@@ -1,0 +1,779 @@
+"""Screen-space reflections (SSR): reflection rays marched over the depth buffer.
+
+For every pixel the G-buffer gives a view-space point `P`, a normal `n` and a
+GGX roughness `alpha`. Each of `config.rays` reflection rays
+
+1. picks a microfacet normal `m` from the GGX distribution of visible normals
+   (Heitz 2018; `m = n` exactly for `alpha = 0`, a mirror) and reflects the
+   view vector about it: `l = 2 (v . m) m - v`;
+2. is marched in screen space by the DDA of McGuire & Mara 2014: the segment
+   `P .. P + l * max_distance` (clipped at the near plane) is projected, and
+   `steps` samples `stride` pixels apart walk along it from one pixel out, with
+   the ray's depth interpolated *perspective-correctly* (`1 / z` is affine in
+   screen space). A sample hits when the ray's depth range over its step
+   reaches behind the depth buffer (`z_ray > z_scene`) but by less than
+   `thickness` (the depth buffer stores only the front of each object; behind
+   it lies `thickness` of assumed solid);
+   or, with `SSRConfig(traversal="hiz")`, walks a min-max depth pyramid
+   cell by cell, skipping cells the ray passes in front of (or far behind),
+   down to the pixel whose tangent plane it crosses (Uludag 2014's Hi-Z
+   tracing, with a max level for the thickness test);
+3. refines the first hit by `refine_steps` bisections between the last sample
+   in front and the hit, and a final secant step on the depth difference
+   (sub-pixel hit positions on planes);
+4. reads the lit colour buffer at the hit (bilinear), and gets a confidence:
+   zero when nothing was hit (the ray left the screen, ran out of steps or
+   distance, or passed behind everything), faded near the screen edges,
+   near the end of the march (distance or step budget) and on back faces
+   (surfaces that face away from the ray, whose colour the buffer does not
+   show).
+
+The rays of a pixel are averaged with the weight `G1(l)` of their direction
+(Smith masking: with VNDF sampling `f cos / pdf = F G1(l)`), so that
+`config.rays -> infinity` converges to the lobe-normalised integral
+`int L f cos dl / int f cos dl` of the incoming radiance (no Fresnel), the
+quantity `data_gen/ssr.py` ray-traces.
+
+**Output** is premultiplied: `radiance = sum_rays g c L / sum_rays g` and
+`confidence = sum_rays g c / sum_rays g` (`c` the rays' confidences, `g` their
+weights), so a ray with zero confidence contributes nothing (never a garbage
+colour) and a renderer composites `radiance + (1 - confidence) * fallback`.
+
+**Gradients.** The hit test's thickness side is soft,
+`sigmoid((thickness - d_near) / hit_softness)`, and hits are combined by
+front-to-back transmittance (`confidence_hit = 1 - prod_i (1 - w_i)`), so
+thickness and softness get gradients; the fades are linear ramps of their
+widths; the VNDF sample is a reparameterisation of fixed random numbers, so
+the roughness scale gets a gradient through the ray direction; the secant
+step makes the hit position (and so the colour read) depend smoothly on the
+depths and the normals. The march is a `lax.scan` with a checkpointed body
+(memory is per-step carry, not per-step intermediates).
+
+Design decisions:
+
+- **Sub-pixel depth.** The depth buffer is read as the tangent plane of the
+  containing pixel (from its depth and geometric normal), extrapolated by at
+  most half a pixel, as `ssfx.ao.gtao` does: exact on planes, so a ray that
+  leaves a mirror floor at a grazing angle never hits the floor it starts
+  from, and never a phantom surface between a foreground and a background
+  pixel.
+- **The front side of the hit test is hard** (with a relative epsilon): a
+  soft front test gives every step of a ray that grazes a plane half a hit.
+- **Sky** pixels are never hit (rays pass over them); sky origins output 0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .._camera import Camera
+from .._checks import check_floating, check_shape, check_value
+from .._gbuffer import GBuffer
+from .._safe import TINY
+from ..ao._common import (
+    check_choice,
+    check_int,
+    resolve_key,
+    smooth_step,
+    tangent_frame,
+)
+
+#: A hit needs the ray behind the depth buffer by more than this fraction of
+#: the depth: float32 rounding of a plane's extrapolated depth is ~1e-7
+#: relative, so 1e-5 never reads a plane as behind itself, and is far below
+#: any thickness worth modelling.
+_BEHIND_EPS = 1e-5
+
+#: Bound on `slope . offset` of the tangent-plane extrapolation (relative change
+#: of inverse depth within half a pixel), as in `ssfx.ao.gtao`: grazing planes
+#: extrapolate by at most a factor in [2/3, 2].
+_MAX_PLANE_CORRECTION = 0.5
+
+#: `dot(n_geo, ray)` above which a pixel's plane is edge-on (no extrapolation).
+_EDGE_ON = -1e-3
+
+#: The segment end is kept this fraction of the near distance in front of the
+#: near plane (a ray toward the camera is clipped there, McGuire & Mara's
+#: `csNearPlane` clip).
+_NEAR_MARGIN = 1.01
+
+#: Minimum screen length of a segment, in pixels: a ray straight into the
+#: screen projects to a point; its samples then stay on the pixel (and find
+#: nothing, as they should).
+_MIN_SEGMENT_PX = 1e-3
+
+
+def _as_param(x) -> Array:
+    """`jnp.asarray`, floating and never weakly typed (new values never recompile)."""
+    x = jnp.asarray(x)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    return jnp.asarray(x, dtype=dtype)
+
+
+class SSRConfig(eqx.Module):
+    """Static settings of `ssr` (changing one recompiles).
+
+    **Arguments:**
+
+    - `steps`: march samples per ray (McGuire & Mara's `maxSteps`); with
+      `stride` they bound the screen distance a ray can reach,
+      `steps * stride` pixels.
+    - `refine_steps`: bisection steps on the first hit (0: the hit is the
+      first sample behind the depth buffer; then the secant step alone).
+    - `rays`: reflection rays per pixel; more rays lower the noise of glossy
+      reflections (mirror pixels trace the same direction `rays` times).
+    - `traversal`: `"linear"`, the DDA above (`steps` samples `stride` pixels
+      apart), or `"hiz"`, hierarchical traversal of a min-max depth pyramid
+      (`steps` is then the iteration budget; `stride` is unused): each
+      iteration tests the ray's depth range across one cell of the current
+      level against the cell's nearest and farthest depth, skips the cell
+      (and goes up a level) when the ray passes in front of everything in it
+      or more than `thickness` behind, and goes down a level otherwise; at
+      level 0 the pixel's tangent plane decides exactly (inverse depths of the
+      ray and the plane are both affine along the ray inside a pixel).
+    - `hiz_levels`: levels above the full-resolution one (cells of up to
+      `2^hiz_levels` pixels).
+    """
+
+    steps: int = eqx.field(static=True, default=64)
+    refine_steps: int = eqx.field(static=True, default=4)
+    rays: int = eqx.field(static=True, default=1)
+    traversal: Literal["linear", "hiz"] = eqx.field(static=True, default="linear")
+    hiz_levels: int = eqx.field(static=True, default=6)
+
+    def __check_init__(self):
+        check_int("steps", self.steps, minimum=1)
+        check_int("refine_steps", self.refine_steps, minimum=0)
+        check_int("rays", self.rays, minimum=1)
+        check_choice("traversal", self.traversal, ("linear", "hiz"))
+        check_int("hiz_levels", self.hiz_levels, minimum=0)
+
+
+class SSRParams(eqx.Module):
+    """Continuous parameters of `ssr` (new values never recompile).
+
+    Every field is a scalar array. Defaults are for scenes in metres viewed
+    from a few metres (the built-in scenes); `ssfx fit ssr` fits them to the
+    ray-traced reflections of `data_gen`.
+
+    **Arguments:**
+
+    - `max_distance`: the longest reflection ray, world units (default 10:
+      beyond the extent of the built-in scenes).
+    - `thickness`: how far behind the depth buffer a surface is assumed solid,
+      world units (default 0.15: about the thickness of the built-ins'
+      objects, balls of radius 0.12 to 0.35 m).
+    - `stride`: pixels between march samples, `> 0` (default 1: every pixel).
+    - `hit_softness`: width of the soft thickness test, world units
+      (default 0.01: 1 cm, small against the thickness, and wide enough that a
+      fit sees the thickness).
+    - `edge_fade`: confidence ramps from 0 at the screen edge to 1 at this
+      fraction of the smaller image side, in (0, 0.5] (default 0.05).
+    - `distance_fade`: confidence ramps to 0 over the last fraction of the
+      march (of `max_distance` or of the step budget, whichever is used more),
+      in (0, 1] (default 0.1).
+    - `backface_fade`: confidence ramps from 0 at `dot(n_hit, -l) = 0` (the
+      hit surface seen edge-on) to 1 at this cosine; back faces get 0
+      (default 0.1).
+    - `roughness_scale`: the rays' GGX alpha is `clip(scale * roughness, 0, 1)`
+      (default 1: the G-buffer's).
+    """
+
+    max_distance: Float[Array, ""] = eqx.field(converter=_as_param, default=10.0)
+    thickness: Float[Array, ""] = eqx.field(converter=_as_param, default=0.15)
+    stride: Float[Array, ""] = eqx.field(converter=_as_param, default=1.0)
+    hit_softness: Float[Array, ""] = eqx.field(converter=_as_param, default=0.01)
+    edge_fade: Float[Array, ""] = eqx.field(converter=_as_param, default=0.05)
+    distance_fade: Float[Array, ""] = eqx.field(converter=_as_param, default=0.1)
+    backface_fade: Float[Array, ""] = eqx.field(converter=_as_param, default=0.1)
+    roughness_scale: Float[Array, ""] = eqx.field(converter=_as_param, default=1.0)
+
+    #: Open intervals of valid values, for the fitting engine's
+    #: reparameterisation (softplus / sigmoid).
+    bounds: ClassVar[dict[str, tuple[float | None, float | None]]] = {
+        "max_distance": (0.0, None),
+        "thickness": (0.0, None),
+        "stride": (0.0, None),
+        "hit_softness": (0.0, None),
+        "edge_fade": (0.0, 0.5),
+        "distance_fade": (0.0, 1.0),
+        "backface_fade": (0.0, 1.0),
+        "roughness_scale": (0.0, None),
+    }
+
+    def __check_init__(self):
+        for name, ok, what in self._rules():
+            check_shape(name, getattr(self, name), ())
+            check_value(name, ok, what, getattr(self, name))
+
+    def _rules(self):
+        """`(field, ok, expected)` per field; `ssr` re-checks them at runtime."""
+        rules = []
+        for name, (lo, hi) in self.bounds.items():
+            v = getattr(self, name)
+            ok = jnp.isfinite(v) & (v > lo)
+            what = "finite and positive"
+            if hi is not None:
+                ok = ok & (v <= hi)
+                what = f"in ({lo:g}, {hi:g}]"
+            if name == "hit_softness":  # 0 is the hard test
+                ok = jnp.isfinite(v) & (v >= 0)
+                what = "finite and non-negative"
+            rules.append((name, ok, what))
+        return rules
+
+
+class SSRResult(NamedTuple):
+    """What `ssr` returns.
+
+    - `radiance`: `(h, w, c)` premultiplied reflected radiance (the colour
+      buffer's units): the confidence-weighted colour at the rays' hits.
+    - `confidence`: `(h, w)` in [0, 1]: how much of the reflection the screen
+      explains; 0 at sky pixels and where every ray missed.
+    """
+
+    radiance: Float[Array, "h w c"]
+    confidence: Float[Array, "h w"]
+
+
+def _check_params_at_runtime(params: SSRParams) -> SSRParams:
+    for name, ok, what in params._rules():
+        value = eqx.error_if(
+            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
+        )
+        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
+    return params
+
+
+def _check_key(key) -> None:
+    if key is None:
+        return
+    dtype = getattr(key, "dtype", None)
+    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
+    if not ((typed and np.shape(key) == ()) or raw):
+        raise ValueError(
+            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
+            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
+        )
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _rotate(m, v):
+    c = tuple(v[..., j] for j in range(3))
+    return tuple(m[i, 0] * c[0] + m[i, 1] * c[1] + m[i, 2] * c[2] for i in range(3))
+
+
+def _unit(v, fallback):
+    """`v / |v|` per component tuple, `fallback` where `v` is (nearly) zero."""
+    sq = _dot(v, v)
+    ok = sq > TINY
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    return tuple(jnp.where(ok, c * inv, f) for c, f in zip(v, fallback, strict=True))
+
+
+def _vndf_reflect(v_local, alpha, u1, u2):
+    """A reflected direction for the view `v_local` (tangent frame, `z` = n).
+
+    Heitz 2018, "Sampling the GGX distribution of visible normals", Listing 1,
+    with the double-`where` guards that keep `alpha = 0` (where `m = n`
+    exactly) finite under `grad`. Returns `(l, g1)`: the reflected direction
+    in the tangent frame and its Smith masking `G1(l)` (0 below the surface).
+    """
+    vx, vy, vz = v_local
+    vh = _unit((alpha * vx, alpha * vy, vz), (0.0, 0.0, 1.0))
+    lensq = vh[0] * vh[0] + vh[1] * vh[1]
+    ok = lensq > TINY
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, lensq, 1.0)), 0.0)
+    t1 = (jnp.where(ok, -vh[1] * inv, 1.0), jnp.where(ok, vh[0] * inv, 0.0), 0.0)
+    t2 = (vh[1] * t1[2] - vh[2] * t1[1], vh[2] * t1[0] - vh[0] * t1[2])
+    t2 = (*t2, vh[0] * t1[1] - vh[1] * t1[0])
+    r = jnp.sqrt(u1)
+    phi = 2.0 * math.pi * u2
+    p1, p2 = r * jnp.cos(phi), r * jnp.sin(phi)
+    s = 0.5 * (1.0 + vh[2])
+    p2 = (1.0 - s) * jnp.sqrt(jnp.maximum(1.0 - p1 * p1, 0.0)) + s * p2
+    rest = 1.0 - p1 * p1 - p2 * p2
+    pz = jnp.where(rest > 0, jnp.sqrt(jnp.where(rest > 0, rest, 1.0)), 0.0)
+    nh = tuple(p1 * a + p2 * b + pz * c for a, b, c in zip(t1, t2, vh, strict=True))
+    m = _unit((alpha * nh[0], alpha * nh[1], jnp.maximum(nh[2], 0.0)), (0.0, 0.0, 1.0))
+    vm = _dot(v_local, m)
+    lz = 2.0 * vm * m[2] - vz
+    l_local = (2.0 * vm * m[0] - vx, 2.0 * vm * m[1] - vy, lz)
+    a2 = alpha * alpha
+    root = jnp.sqrt(a2 + (1.0 - a2) * lz * lz)
+    up = lz > 0
+    g1 = jnp.where(up, 2.0 * lz / jnp.where(up, lz + root, 1.0), 0.0)
+    return l_local, g1
+
+
+class _Tables(NamedTuple):
+    """Flattened `(h * w,)` gather sources of the march and the hit."""
+
+    depth: Array  # view_z where covered, 0 at sky (one gather, two facts)
+    slope_x: Array  # inverse-depth plane slopes relative to the centre's value
+    slope_y: Array
+    normal: tuple[Array, Array, Array]  # camera-space unit shading normal
+
+
+def _scene_depth(tables: _Tables, width: int, height: int, x, y):
+    """Depth buffer at continuous pixel positions: `(z, surface)`.
+
+    The containing pixel's tangent plane, extrapolated from its centre
+    (`_MAX_PLANE_CORRECTION`); `surface` is False off-screen and at sky.
+    """
+    inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    xs = jnp.where(inside, x, 0.0)
+    ys = jnp.where(inside, y, 0.0)
+    ix = jnp.clip(xs, 0, width - 1).astype(jnp.int32)
+    iy = jnp.clip(ys, 0, height - 1).astype(jnp.int32)
+    flat = iy * width + ix
+    code = jnp.take(tables.depth, flat, mode="clip")
+    surface = inside & (code > 0)
+    sx = jnp.take(tables.slope_x, flat, mode="clip")
+    sy = jnp.take(tables.slope_y, flat, mode="clip")
+    ox = xs - (ix.astype(xs.dtype) + 0.5)
+    oy = ys - (iy.astype(ys.dtype) + 0.5)
+    corr = jnp.clip(sx * ox + sy * oy, -_MAX_PLANE_CORRECTION, _MAX_PLANE_CORRECTION)
+    z_c = jnp.where(surface, code, 1.0)
+    return z_c / (1.0 + corr), surface
+
+
+def ssr(
+    gbuffer: GBuffer,
+    camera: Camera,
+    color: Float[ArrayLike, "h w c"],
+    params: SSRParams,
+    *,
+    config: SSRConfig = SSRConfig(),  # noqa: B008 (immutable, static)
+    key: PRNGKeyArray | None = None,
+) -> SSRResult:
+    """Screen-space reflections of a lit colour buffer (see the module docstring).
+
+    **Arguments:**
+
+    - `gbuffer`: the G-buffer; `view_z`, `normal` (the reflection),
+      `geo_normal` (sub-pixel depth) and `roughness` (GGX alpha) are read.
+      Pixels with sky, non-finite or non-positive depth are sky.
+    - `camera`: the camera that made it (same image size).
+    - `color`: `(h, w, c)` lit colour of the same frame (linear radiance),
+      what the reflections show.
+    - `params`: `SSRParams` (distances in world units, fades, softness).
+    - `config`: `SSRConfig` (static: steps, refinement, rays per pixel).
+    - `key`: PRNG key of the rays' GGX samples and march jitter; `None` uses
+      the fixed key `jax.random.key(0)`.
+
+    **Returns:** an `SSRResult`: premultiplied `radiance` `(h, w, c)` and
+    `confidence` `(h, w)` in [0, 1], both 0 at sky pixels. Composite with
+    `radiance + (1 - confidence) * fallback`.
+
+    ??? cite
+
+        [McGuire, Mara 2014, "Efficient GPU screen-space ray tracing"](
+        https://jcgt.org/published/0003/04/04/)
+
+        ```bibtex
+        @article{McGuire2014SSR,
+          title = {Efficient {GPU} Screen-Space Ray Tracing},
+          author = {McGuire, Morgan and Mara, Michael},
+          journal = {Journal of Computer Graphics Techniques},
+          volume = {3},
+          number = {4},
+          pages = {73--85},
+          year = {2014},
+        }
+        ```
+
+        [Stachowiak 2015, "Stochastic screen-space reflections"](
+        https://www.ea.com/frostbite/news/stochastic-screen-space-reflections),
+        SIGGRAPH Advances in Real-Time Rendering: several GGX rays per pixel.
+
+        [Heitz 2018, "Sampling the GGX distribution of visible normals"](
+        https://jcgt.org/published/0007/04/01/), JCGT 7(4).
+
+        [Uludag 2014, "Hi-Z screen-space cone-traced reflections"](
+        https://doi.org/10.1201/b16721), GPU Pro 5: the hierarchical traversal.
+    """
+    if not isinstance(gbuffer, GBuffer):
+        raise TypeError(f"`gbuffer` must be an ssfx.GBuffer, got {type(gbuffer)}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"`camera` must be an ssfx.Camera, got {type(camera)}")
+    if not isinstance(params, SSRParams):
+        raise TypeError(f"`params` must be an SSRParams, got {type(params)}")
+    if not isinstance(config, SSRConfig):
+        raise TypeError(f"`config` must be an SSRConfig, got {type(config)}")
+    if tuple(gbuffer.shape) != tuple(camera.shape):
+        raise ValueError(
+            f"`gbuffer` has shape {tuple(gbuffer.shape)} but `camera` makes images "
+            f"of shape {tuple(camera.shape)} (height, width)"
+        )
+    color = jnp.asarray(color)
+    check_floating("color", color)
+    if color.ndim != 3 or tuple(color.shape[:2]) != tuple(camera.shape):
+        raise ValueError(
+            f"`color` must have shape (height, width, channels) = "
+            f"({camera.height}, {camera.width}, c) like the G-buffer, got "
+            f"{tuple(color.shape)}"
+        )
+    _check_key(key)
+    params = _check_params_at_runtime(params)
+    return _ssr(gbuffer, camera, color, params, config, resolve_key(key))
+
+
+def _ssr(gbuffer, camera, color, params, config, key):
+    h, w = camera.shape
+    dtype = jnp.result_type(gbuffer.view_z.dtype, color.dtype)
+    n_rays = config.rays
+    z = gbuffer.view_z.astype(dtype)
+    sky = gbuffer.sky | ~jnp.isfinite(z) | (z <= 0)
+    view_z = jnp.where(sky, 1.0, z)
+    f = camera.focal_px.astype(dtype)
+    inv_f = 1.0 / f
+    jx, jy = camera.jitter_px[0].astype(dtype), camera.jitter_px[1].astype(dtype)
+    cx = jnp.arange(w, dtype=dtype)[None, :] + 0.5  # pixel centres
+    cy = jnp.arange(h, dtype=dtype)[:, None] + 0.5
+    ray = (
+        jnp.broadcast_to((cx + jx - 0.5 * w) * inv_f, (h, w)),
+        jnp.broadcast_to((0.5 * h - cy - jy) * inv_f, (h, w)),
+        jnp.ones((h, w), dtype),
+    )
+    p0 = tuple(view_z * r for r in ray)
+    inv_len = 1.0 / jnp.sqrt(_dot(ray, ray))
+    v = tuple(-r * inv_len for r in ray)  # unit, toward the camera
+    rot = camera.world_to_camera[:3, :3].astype(dtype)
+    n = _unit(_rotate(rot, gbuffer.normal.astype(dtype)), v)
+    n = tuple(jnp.where(sky, vc, nc) for nc, vc in zip(n, v, strict=True))
+    geo = _rotate(rot, gbuffer.geo_normal.astype(dtype))
+    n_dot_ray = _dot(geo, ray)
+    facing = n_dot_ray < _EDGE_ON * jnp.sqrt(_dot(geo, geo))
+    inv = jnp.where(facing, 1.0 / (f * jnp.where(facing, n_dot_ray, -1.0)), 0.0)
+    tables = _Tables(
+        depth=jnp.where(sky, 0.0, view_z).reshape(-1),
+        slope_x=(geo[0] * inv).reshape(-1),
+        slope_y=(-geo[1] * inv).reshape(-1),
+        normal=tuple(c.reshape(-1) for c in n),
+    )
+
+    # -- ray directions: GGX VNDF samples (Heitz 2018) -------------------------
+    alpha = jnp.clip(
+        gbuffer.roughness.astype(dtype) * params.roughness_scale.astype(dtype),
+        0.0,
+        1.0,
+    )
+    u = jax.random.uniform(key, (3, n_rays, h, w), dtype)
+    t_vec, b_vec = tangent_frame(*n)
+    v_local = (_dot(v, t_vec), _dot(v, b_vec), jnp.maximum(_dot(v, n), 1e-6))
+    l_local, g1 = _vndf_reflect(v_local, alpha, u[0], u[1])
+    direction = tuple(
+        l_local[0] * t_vec[i] + l_local[1] * b_vec[i] + l_local[2] * n[i]
+        for i in range(3)
+    )  # (rays, h, w) each, camera space, unit
+
+    # -- the segment and its projection (McGuire & Mara, Listing 1) ------------
+    near = camera.near.astype(dtype) * _NEAR_MARGIN
+    max_dist = params.max_distance.astype(dtype)
+    toward = direction[2] < -TINY
+    to_near = (p0[2] - near) / jnp.where(toward, -direction[2], 1.0)
+    length = jnp.where(
+        toward, jnp.minimum(max_dist, jnp.maximum(to_near, 0.0)), max_dist
+    )
+    p1 = tuple(a + d * length for a, d in zip(p0, direction, strict=True))
+    k0 = 1.0 / p0[2]
+    k1 = 1.0 / jnp.maximum(p1[2], near)
+    h0x = jnp.broadcast_to(cx, (h, w))
+    h0y = jnp.broadcast_to(cy, (h, w))
+    h1x = 0.5 * w + f * p1[0] * k1 - jx
+    h1y = 0.5 * h - f * p1[1] * k1 - jy
+    dx, dy = h1x - h0x, h1y - h0y
+    seg_px = jnp.maximum(jnp.maximum(jnp.abs(dx), jnp.abs(dy)), _MIN_SEGMENT_PX)
+    ds = params.stride.astype(dtype) / seg_px  # segment fraction per step
+    s_start = 1.0 / seg_px  # one pixel out
+    jitter = u[2]
+    thickness = params.thickness.astype(dtype)
+    softness = params.hit_softness.astype(dtype)
+    dk = k1 - k0
+
+    def inv_depth(s):
+        return k0 + jnp.clip(s, 0.0, 1.0) * dk
+
+    def behind(s):
+        """Ray depth minus buffer depth at segment fraction `s` (and surface)."""
+        z_s, surface = _scene_depth(tables, w, h, h0x + s * dx, h0y + s * dy)
+        d = 1.0 / inv_depth(s) - z_s
+        return d, surface & (s <= 1.0), z_s
+
+    def step(carry, i):
+        transmit, best, s_best = carry
+        s = s_start + (i.astype(dtype) + jitter) * ds
+        z_s, surface = _scene_depth(tables, w, h, h0x + s * dx, h0y + s * dy)
+        # The ray's depth range over this step (McGuire & Mara's
+        # rayZMin/rayZMax): steep rays must not jump over a surface.
+        ka, kb = inv_depth(s - 0.5 * ds), inv_depth(s + 0.5 * ds)
+        z_near = 1.0 / jnp.maximum(ka, kb)
+        z_far = 1.0 / jnp.minimum(ka, kb)
+        reaches = surface & (s <= 1.0) & (z_far - z_s > _BEHIND_EPS * z_s)
+        hit = jnp.where(reaches, smooth_step(thickness - (z_near - z_s), softness), 0.0)
+        contribution = transmit * hit
+        better = contribution > best
+        best = jnp.where(better, contribution, best)
+        s_best = jnp.where(better, s, s_best)
+        return (transmit * (1.0 - hit), best, s_best), None
+
+    shape = (n_rays, h, w)
+    if config.traversal == "linear":
+        init = (
+            jnp.ones(shape, dtype),
+            jnp.zeros(shape, dtype),
+            jnp.broadcast_to(s_start, shape),
+        )
+        (transmit, _, s_best), _ = jax.lax.scan(
+            jax.checkpoint(step), init, jnp.arange(config.steps)
+        )
+        hit_mass = 1.0 - transmit
+        # The crossing lies between the previous sample and the end of the
+        # best sample's depth range (the range test looks half a step ahead).
+        s_lo = jnp.maximum(s_best - ds, 0.0)
+        s_hi = s_best + 0.5 * ds
+        steps_used = None
+    else:
+        hit_mass, s_lo, s_hi, steps_used = _hiz_march(
+            tables, z_pyramid(tables, h, w, config.hiz_levels), shape,
+            (h0x, h0y, dx, dy, s_start, inv_depth), thickness, softness,
+            config.steps,
+        )  # fmt: skip
+
+    # -- refinement: bisection, then a secant step on the depth difference -----
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        d, surface, _ = behind(mid)
+        inside = surface & (d > 0)
+        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi)
+
+    if config.refine_steps:
+        s_lo, s_hi = jax.lax.fori_loop(0, config.refine_steps, bisect, (s_lo, s_hi))
+    d_lo, ok_lo, _ = behind(s_lo)
+    d_hi, ok_hi, _ = behind(s_hi)
+    crossing = ok_lo & ok_hi & (d_lo <= 0) & (d_hi > 0)
+    frac = jnp.where(crossing, -d_lo / jnp.where(crossing, d_hi - d_lo, 1.0), 1.0)
+    s_hit = s_lo + jnp.clip(frac, 0.0, 1.0) * (s_hi - s_lo)
+
+    # -- the hit: colour, fades -------------------------------------------------
+    x_hit, y_hit = h0x + s_hit * dx, h0y + s_hit * dy
+    radiance = _bilinear(color.astype(dtype), x_hit, y_hit)  # (c, rays, h, w)
+    ix = jnp.clip(x_hit, 0, w - 1).astype(jnp.int32)
+    iy = jnp.clip(y_hit, 0, h - 1).astype(jnp.int32)
+    flat = iy * w + ix
+    n_hit = tuple(jnp.take(c, flat, mode="clip") for c in tables.normal)
+    facing_ray = -_dot(n_hit, direction)
+    fade_back = jnp.clip(facing_ray / params.backface_fade.astype(dtype), 0.0, 1.0)
+    edge = jnp.minimum(jnp.minimum(x_hit, w - x_hit), jnp.minimum(y_hit, h - y_hit))
+    edge_px = params.edge_fade.astype(dtype) * min(w, h)
+    fade_edge = jnp.clip(edge / edge_px, 0.0, 1.0)
+    # Fraction of the march used: of the distance (the perspective-correct 3D
+    # fraction of the segment, times its clipped length) or of the steps.
+    s_c = jnp.clip(s_hit, 0.0, 1.0)
+    frac_3d = s_c * k1 / (k0 + s_c * dk)
+    if steps_used is None:
+        steps_used = (s_hit - s_start) / (config.steps * ds)
+    used = jnp.maximum(frac_3d * length / max_dist, steps_used)
+    fade_dist = jnp.clip((1.0 - used) / params.distance_fade.astype(dtype), 0.0, 1.0)
+    confidence = hit_mass * fade_back * fade_edge * fade_dist
+
+    # -- the pixel: G1-weighted mean over its rays ------------------------------
+    weight = jnp.where(sky[None], 0.0, g1)
+    total = jnp.sum(weight, axis=0)
+    has = total > 0
+    inv_total = jnp.where(has, 1.0 / jnp.where(has, total, 1.0), 0.0)
+    wc = weight * confidence
+    conf = jnp.sum(wc, axis=0) * inv_total
+    rad = jnp.einsum("rhw,crhw->hwc", wc, radiance) * inv_total[..., None]
+    return SSRResult(rad.astype(color.dtype), conf.astype(color.dtype))
+
+
+def _bilinear(image, x, y):
+    """Bilinear read of `(h, w, c)` at `(x, y)` (clamped taps): `(c, *x.shape)`.
+
+    Channels are split into `(h * w,)` planes and gathered one by one: a gather
+    of `(h * w, 3)` rows is slower on XLA:CPU than three planar gathers
+    (DESIGN.md: short minor axes are slow).
+    """
+    h, w, c = image.shape
+    sx, sy = x - 0.5, y - 0.5
+    fx0, fy0 = jnp.floor(sx), jnp.floor(sy)
+    fx, fy = sx - fx0, sy - fy0
+    x0 = jnp.clip(fx0, 0, w - 1).astype(jnp.int32)
+    y0 = jnp.clip(fy0, 0, h - 1).astype(jnp.int32)
+    x1 = jnp.clip(fx0 + 1, 0, w - 1).astype(jnp.int32)
+    y1 = jnp.clip(fy0 + 1, 0, h - 1).astype(jnp.int32)
+    taps = (
+        (y0 * w + x0, (1 - fx) * (1 - fy)),
+        (y0 * w + x1, fx * (1 - fy)),
+        (y1 * w + x0, (1 - fx) * fy),
+        (y1 * w + x1, fx * fy),
+    )
+    planes = image.reshape(h * w, c).T
+    out = []
+    for k in range(c):
+        out.append(sum(wt * jnp.take(planes[k], idx, mode="clip") for idx, wt in taps))
+    return jnp.stack(out)
+
+
+# -- hierarchical traversal (Hi-Z) ---------------------------------------------
+
+#: Stand-ins for "no surface" in the min-max pyramid (sky and padding): a cell
+#: of sky is nearer than nothing and farther than nothing, so every ray skips it.
+_FAR = 1e30
+
+
+class _Pyramid(NamedTuple):
+    """Min-max depth pyramid, all levels flattened into one gather table each."""
+
+    z_min: Array  # nearest depth of each cell (of the pixels' tangent planes)
+    z_max: Array  # farthest depth of each cell
+    offset: Array  # (levels + 1,) start of each level in the tables
+    width: Array  # (levels + 1,) cells per row of each level
+    height: Array  # (levels + 1,) rows of each level
+    levels: int
+
+
+def z_pyramid(tables: _Tables, h: int, w: int, levels: int) -> _Pyramid:
+    """The min-max pyramid of a depth buffer read as tangent planes.
+
+    Level 0 holds, per pixel, the nearest and farthest depth its tangent plane
+    takes over the pixel (the corners, within `_MAX_PLANE_CORRECTION`), so that
+    the test of a coarse cell is conservative for the exact per-pixel test.
+    Each level above is the min / max over 2x2 cells of the one below (odd
+    sizes padded with "no surface"). Levels stop where a level is one cell.
+    """
+    code = tables.depth.reshape(h, w)
+    surface = code > 0
+    reach = 0.5 * (jnp.abs(tables.slope_x) + jnp.abs(tables.slope_y)).reshape(h, w)
+    reach = jnp.minimum(reach, _MAX_PLANE_CORRECTION)
+    z_c = jnp.where(surface, code, 1.0)
+    mins = [jnp.where(surface, z_c / (1.0 + reach), _FAR)]
+    maxs = [jnp.where(surface, z_c / (1.0 - reach), -_FAR)]
+    sizes = [(h, w)]
+    for _ in range(levels):
+        hh, ww = sizes[-1]
+        if hh == 1 and ww == 1:
+            break
+        ph, pw = hh % 2, ww % 2
+        lo = jnp.pad(mins[-1], ((0, ph), (0, pw)), constant_values=_FAR)
+        hi = jnp.pad(maxs[-1], ((0, ph), (0, pw)), constant_values=-_FAR)
+        nh, nw = (hh + ph) // 2, (ww + pw) // 2
+        mins.append(lo.reshape(nh, 2, nw, 2).min(axis=(1, 3)))
+        maxs.append(hi.reshape(nh, 2, nw, 2).max(axis=(1, 3)))
+        sizes.append((nh, nw))
+    offsets = np.cumsum([0] + [a * b for a, b in sizes[:-1]])
+    return _Pyramid(
+        jnp.concatenate([m.reshape(-1) for m in mins]),
+        jnp.concatenate([m.reshape(-1) for m in maxs]),
+        jnp.asarray(offsets, jnp.int32),
+        jnp.asarray([b for _, b in sizes], jnp.int32),
+        jnp.asarray([a for a, _ in sizes], jnp.int32),
+        len(sizes) - 1,
+    )
+
+
+def _hiz_march(tables, pyramid, shape, segment, thickness, softness, iterations):
+    """Hierarchical traversal of the segment; see `SSRConfig.traversal`.
+
+    Returns `(hit_mass, s_lo, s_hi, steps_used)`: the soft thickness weight of
+    the first pixel whose tangent plane the ray crosses (0 if none), the
+    segment interval inside that pixel (for the refinement) and the fraction
+    of the iteration budget spent (for the distance fade).
+    """
+    h0x, h0y, dx, dy, s_start, inv_depth = segment
+    height, width = h0x.shape[-2:]
+    dtype = h0x.dtype
+    top = pyramid.levels
+    # A nudge past each cell boundary: 1e-3 px along the segment.
+    seg_px = jnp.maximum(jnp.maximum(jnp.abs(dx), jnp.abs(dy)), _MIN_SEGMENT_PX)
+    nudge = 1e-3 / seg_px
+    big = jnp.asarray(_FAR, dtype)
+
+    def exit_param(x, y, size):
+        """Segment parameter where the ray leaves the `size`-px cell of (x, y)."""
+        x0 = jnp.floor(x / size) * size
+        y0 = jnp.floor(y / size) * size
+        bx = jnp.where(dx > 0, x0 + size, x0)
+        by = jnp.where(dy > 0, y0 + size, y0)
+        okx, oky = jnp.abs(dx) > TINY, jnp.abs(dy) > TINY
+        sx = jnp.where(okx, (bx - h0x) / jnp.where(okx, dx, 1.0), big)
+        sy = jnp.where(oky, (by - h0y) / jnp.where(oky, dy, 1.0), big)
+        return jnp.minimum(jnp.minimum(sx, sy), 1.0)
+
+    def body(carry, _):
+        s, level, found, done, s_in, s_out, mass, used = carry
+        active = ~found & ~done
+        x, y = h0x + s * dx, h0y + s * dy
+        on = (x >= 0) & (x < width) & (y >= 0) & (y < height) & (s <= 1.0)
+        size = jnp.left_shift(1, level).astype(dtype)
+        s_exit = exit_param(jnp.where(on, x, 0.0), jnp.where(on, y, 0.0), size)
+        ka, kb = inv_depth(s), inv_depth(s_exit)
+        z_near = 1.0 / jnp.maximum(ka, kb)
+        z_far = 1.0 / jnp.minimum(ka, kb)
+        # The cell at this level.
+        cw = jnp.take(pyramid.width, level)
+        ch = jnp.take(pyramid.height, level)
+        ix = jnp.clip(jnp.floor(x / size).astype(jnp.int32), 0, cw - 1)
+        iy = jnp.clip(jnp.floor(y / size).astype(jnp.int32), 0, ch - 1)
+        cell = jnp.take(pyramid.offset, level) + iy * cw + ix
+        z_min = jnp.take(pyramid.z_min, cell, mode="clip")
+        z_max = jnp.take(pyramid.z_max, cell, mode="clip")
+        maybe = (z_far > z_min * (1.0 + _BEHIND_EPS)) & (z_near < z_max + thickness)
+        # Level 0: the exact test against the pixel's tangent plane at the two
+        # ends of the ray's stretch inside the pixel.
+        z_a, surf = _scene_depth(tables, width, height, x, y)
+        xe, ye = h0x + s_exit * dx, h0y + s_exit * dy
+        # The exit point lies on the pixel's border: read its plane there by
+        # stepping back inside (the plane is the same all over the pixel).
+        z_b, _ = _scene_depth(
+            tables, width, height,
+            jnp.clip(xe, ix.astype(dtype), ix.astype(dtype) + 1.0 - 1e-4),
+            jnp.clip(ye, iy.astype(dtype), iy.astype(dtype) + 1.0 - 1e-4),
+        )  # fmt: skip
+        d_a, d_b = 1.0 / ka - z_a, 1.0 / kb - z_b
+        d_far, d_near = jnp.maximum(d_a, d_b), jnp.minimum(d_a, d_b)
+        crosses = surf & (d_far > _BEHIND_EPS * z_a) & (d_near < thickness)
+        at_pixel = level == 0
+        hit = active & on & at_pixel & crosses
+        descend = active & on & ~at_pixel & maybe
+        skip = active & on & ~hit & ~descend
+        weight = smooth_step(thickness - d_near, softness)
+        mass = jnp.where(hit, weight, mass)
+        s_in = jnp.where(hit, s, s_in)
+        s_out = jnp.where(hit, s_exit, s_out)
+        used = used + active.astype(dtype)
+        s = jnp.where(skip, s_exit + nudge, s)
+        level = jnp.where(skip, jnp.minimum(level + 1, top), level)
+        level = jnp.where(descend, level - 1, level)
+        return (s, level, found | hit, done | (active & ~on), s_in, s_out, mass,
+                used), None  # fmt: skip
+
+    s0 = jnp.broadcast_to(s_start, shape)
+    init = (
+        s0,
+        jnp.zeros(shape, jnp.int32),
+        jnp.zeros(shape, bool),
+        jnp.zeros(shape, bool),
+        s0,
+        s0,
+        jnp.zeros(shape, dtype),
+        jnp.zeros(shape, dtype),
+    )
+    carry, _ = jax.lax.scan(jax.checkpoint(body), init, None, length=iterations)
+    _, _, _, _, s_in, s_out, mass, used = carry
+    return mass, s_in, s_out, used / iterations

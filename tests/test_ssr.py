@@ -1,0 +1,442 @@
+"""SSR: the analytic mirror, off-screen rays, gradients, transformations, bad input."""
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ssfx
+from ssfx.ssr import SSRConfig, SSRParams, mirror_wall_scene, ssr
+
+from ._ao_scenes import to_float64, with_view_z
+from .helpers import raises_named
+
+#: Compiles dominate this file's run time; level 0 shortens them (values, not
+#: speed, are tested here).
+_FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+SMALL = SSRConfig(steps=32, refine_steps=3, rays=1)
+GLOSSY = SSRConfig(steps=24, refine_steps=2, rays=2)
+#: The smallest config that still exercises every code path (transformations).
+TINY = SSRConfig(steps=10, refine_steps=1, rays=2)
+
+
+@functools.cache
+def _jit(config):
+    return jax.jit(
+        lambda gb, cam, color, params, key=None: ssr(
+            gb, cam, color, params, config=config, key=key
+        ),
+        compiler_options=_FAST_COMPILE,
+    )
+
+
+@functools.cache
+def _scene(width=64, height=48, roughness=0.0):
+    return mirror_wall_scene(width, height, roughness=roughness)
+
+
+def _far_from_origin_and_edges(scene, margin_px):
+    """Floor pixels with an on-screen reflection `margin_px` from the edges and
+    more than 2 px from their own pixel (contact reflections start 1 px out)."""
+    h, w = scene.camera.shape
+    hx, hy = scene.hit_px[..., 0], scene.hit_px[..., 1]
+    centres = np.asarray(scene.camera.pixel_centers())
+    away = np.linalg.norm(scene.hit_px - centres, axis=-1) > 2.0
+    inside = (hx > margin_px) & (hx < w - margin_px)
+    inside &= (hy > margin_px) & (hy < h - margin_px)
+    return scene.on_screen & away & inside
+
+
+def test_mirror_facing_a_textured_wall_reproduces_the_exact_reflection():
+    scene = _scene()
+    out = _jit(SSRConfig())(scene.gbuffer, scene.camera, scene.color, SSRParams())
+    conf, rad = np.asarray(out.confidence), np.asarray(out.radiance)
+    # Edge fade: 5% of 48 px = 2.4 px; keep 3 px away from the edges.
+    check = _far_from_origin_and_edges(scene, 3.0)
+    assert check.sum() > 500
+    assert conf[check].min() > 0.999
+    # The march finds the exact hit: reading the colour buffer bilinearly at
+    # the analytic hit position gives the same colour to 1e-4.
+    exact_read, _ = ssfx.fetch_bilinear(
+        scene.color, jnp.asarray(scene.hit_px, jnp.float32)
+    )
+    hit_error = np.abs(rad - np.asarray(exact_read)).max(-1)
+    assert hit_error[check].max() < 1e-4, hit_error[check].max()
+    # Against the exact reflected radiance, what remains is the colour
+    # buffer's resolution (bilinear reads of a 6-8 px period texture): stated
+    # tolerance 0.06 per channel, mean 0.03.
+    error = np.abs(rad - np.asarray(scene.reflection)).max(-1)
+    assert error[check].max() < 0.06 and error[check].mean() < 0.03
+
+
+def test_rays_that_leave_the_screen_get_zero_confidence_and_no_colour():
+    scene = _scene()
+    out = _jit(SSRConfig())(scene.gbuffer, scene.camera, scene.color, SSRParams())
+    conf, rad = np.asarray(out.confidence), np.asarray(out.radiance)
+    off = scene.floor & ~scene.on_screen
+    assert off.sum() > 20
+    assert conf[off].max() == 0.0 and np.abs(rad[off]).max() == 0.0
+    # Near the edges the edge fade takes confidence down continuously.
+    h, w = scene.camera.shape
+    hx, hy = scene.hit_px[..., 0], scene.hit_px[..., 1]
+    edge = np.minimum(np.minimum(hx, w - hx), np.minimum(hy, h - hy))
+    near_edge = scene.on_screen & (edge < 0.02 * h)
+    assert near_edge.any() and conf[near_edge].max() < 0.5
+    # A mirror under an empty sky (no wall): nothing to reflect on screen.
+    no_wall = eqx.tree_at(
+        lambda g: (g.view_z, g.coverage),
+        scene.gbuffer,
+        (
+            jnp.where(scene.floor, scene.gbuffer.view_z, jnp.inf),
+            jnp.asarray(scene.floor, jnp.float32),
+        ),
+    )
+    out = _jit(SSRConfig())(no_wall, scene.camera, scene.color, SSRParams())
+    assert float(jnp.max(out.confidence)) == 0.0
+    assert float(jnp.max(jnp.abs(out.radiance))) == 0.0
+
+
+def test_short_rays_and_few_steps_fade_out():
+    scene = _scene()
+    run = _jit(SSRConfig())
+    full = np.asarray(
+        run(scene.gbuffer, scene.camera, scene.color, SSRParams()).confidence
+    )
+    short = run(scene.gbuffer, scene.camera, scene.color, SSRParams(max_distance=1.0))
+    check = _far_from_origin_and_edges(scene, 3.0)
+    assert np.asarray(short.confidence)[check].mean() < 0.5 * full[check].mean()
+    few = _jit(SSRConfig(steps=4))(
+        scene.gbuffer, scene.camera, scene.color, SSRParams()
+    )
+    assert np.asarray(few.confidence)[check].mean() < 0.5 * full[check].mean()
+
+
+def test_thickness_decides_whether_rays_pass_behind_a_foreground_step():
+    """A wall block pulled 1 m toward the camera: rays that pass behind it hit
+    it only if `thickness` says it is solid that far back."""
+    scene = _scene()
+    z = np.array(scene.gbuffer.view_z)
+    wall = ~scene.floor & np.isfinite(z)
+    block = np.zeros_like(wall)
+    block[8:20, 20:44] = True
+    block &= wall
+    z[block] -= 1.0
+    gb = with_view_z(scene.gbuffer, jnp.asarray(z))
+    run = _jit(SSRConfig())
+    thin = run(gb, scene.camera, scene.color, SSRParams(thickness=0.05))
+    thick = run(gb, scene.camera, scene.color, SSRParams(thickness=3.0))
+    # Floor pixels whose (unoccluded) reflection lies behind the block.
+    hx = np.clip(scene.hit_px[..., 0].astype(int), 0, 63)
+    hy = np.clip(scene.hit_px[..., 1].astype(int), 0, 47)
+    behind = _far_from_origin_and_edges(scene, 3.0) & block[hy, hx]
+    assert behind.sum() > 50
+    # Thin: rays that pass behind the block find nothing there (the wall behind
+    # it is not in the depth buffer); thick: the block swallows them.
+    c_thin = np.asarray(thin.confidence)[behind]
+    c_thick = np.asarray(thick.confidence)[behind]
+    assert np.mean(c_thin < 0.01) > 0.3, np.mean(c_thin < 0.01)
+    assert np.mean(c_thick > 0.99) > 0.9, np.mean(c_thick > 0.99)
+
+
+HIZ = SSRConfig(steps=32, refine_steps=4, traversal="hiz")
+
+
+def test_hiz_finds_the_same_hits_as_the_linear_march_in_fewer_steps():
+    scene = _scene()
+    args = (scene.gbuffer, scene.camera, scene.color, SSRParams())
+    linear = _jit(SSRConfig())(*args)
+    hiz = _jit(HIZ)(*args)
+    check = _far_from_origin_and_edges(scene, 3.0)
+    conf = np.asarray(hiz.confidence)
+    assert conf[check].min() > 0.99
+    diff = np.abs(np.asarray(hiz.radiance) - np.asarray(linear.radiance)).max(-1)
+    assert diff[check].max() < 1e-3, diff[check].max()
+    # Off-screen reflections: nothing, as with the linear march.
+    off = scene.floor & ~scene.on_screen
+    assert conf[off].max() == 0.0
+    # The thickness test is the same: a block pulled 1 m forward swallows the
+    # rays behind it only when it is thick.
+    z = np.array(scene.gbuffer.view_z)
+    block = np.zeros(z.shape, bool)
+    block[8:20, 20:44] = ~scene.floor[8:20, 20:44] & np.isfinite(z[8:20, 20:44])
+    z[block] -= 1.0
+    gb = with_view_z(scene.gbuffer, jnp.asarray(z))
+    hx = np.clip(scene.hit_px[..., 0].astype(int), 0, 63)
+    hy = np.clip(scene.hit_px[..., 1].astype(int), 0, 47)
+    behind = check & block[hy, hx]
+    for thickness in (0.05, 3.0):
+        params = SSRParams(thickness=thickness)
+        a = np.asarray(_jit(HIZ)(gb, scene.camera, scene.color, params).confidence)
+        b = np.asarray(
+            _jit(SSRConfig())(gb, scene.camera, scene.color, params).confidence
+        )
+        agree = np.mean((a[behind] > 0.5) == (b[behind] > 0.5))
+        assert agree > 0.9, (thickness, agree)
+
+
+# -- gradients -------------------------------------------------------------------
+
+_FIELDS = (
+    "thickness",
+    "hit_softness",
+    "edge_fade",
+    "distance_fade",
+    "backface_fade",
+    "roughness_scale",
+)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        GLOSSY,
+        pytest.param(
+            SSRConfig(steps=24, rays=2, traversal="hiz"),
+            marks=pytest.mark.slow,
+            id="hiz",
+        ),
+    ],  # fmt: skip
+    ids=["linear", "hiz"],
+)
+def test_gradients_match_finite_differences_float64(config):
+    scene = mirror_wall_scene(20, 15, roughness=0.3)
+    with jax.enable_x64(True):
+        gb, cam, color = to_float64((scene.gbuffer, scene.camera, scene.color))
+        params = to_float64(
+            SSRParams(
+                thickness=0.3,
+                hit_softness=0.2,
+                edge_fade=0.3,
+                distance_fade=0.6,
+                backface_fade=0.5,
+                max_distance=4.0,
+            )
+        )
+        rng = np.random.default_rng(0)
+        u_rad = jnp.asarray(rng.standard_normal(color.shape))
+        u_conf = jnp.asarray(rng.standard_normal(cam.shape))
+
+        def scalar(p, z, c):
+            out = ssr(with_view_z(gb, z), cam, c, p, config=config)
+            return jnp.sum(u_rad * out.radiance) + jnp.sum(u_conf * out.confidence)
+
+        f = jax.jit(scalar, compiler_options=_FAST_COMPILE)
+        z = gb.finite_view_z()
+        g_p, g_z, g_c = jax.jit(
+            jax.grad(scalar, (0, 1, 2)), compiler_options=_FAST_COMPILE
+        )(params, z, color)
+        eps = 1e-6
+
+        def agree(ad, plus, minus, what):
+            fd = (float(plus) - float(minus)) / (2 * eps)
+            tol = 1e-7 + 1e-4 * max(abs(fd), abs(float(ad)))
+            assert abs(fd - float(ad)) <= tol, f"{what}: grad {float(ad)}, FD {fd}"
+            return fd
+
+        fds = []
+        for name in _FIELDS:
+            value = getattr(params, name)
+            plus, minus = (
+                eqx.tree_at(lambda p, n=name: getattr(p, n), params, value + d)
+                for d in (eps, -eps)
+            )
+            fds.append(
+                agree(getattr(g_p, name), f(plus, z, color), f(minus, z, color), name)
+            )
+        assert all(abs(fd) > 1e-4 for fd in fds), dict(zip(_FIELDS, fds, strict=True))
+        for what, g, x in (("view_z", g_z, z), ("color", g_c, color)):
+            for _ in range(2):
+                v = jnp.asarray(rng.standard_normal(x.shape))
+                v = v / jnp.linalg.norm(v)
+                args = [(z + d * v, color) if what == "view_z" else (z, color + d * v)
+                        for d in (eps, -eps)]  # fmt: skip
+                agree(jnp.vdot(g, v), f(params, *args[0]), f(params, *args[1]), what)
+
+
+def _hostile(width=17, height=13):
+    """Sky rows, depth steps of 1e4, NaN, negative depth, zero normals."""
+    scene = mirror_wall_scene(width, height, roughness=0.2)
+    rng = np.random.default_rng(3)
+    z = np.array(scene.gbuffer.view_z)
+    z[rng.random(z.shape) < 0.2] *= 1e4
+    z[0, :] = np.inf
+    z[1, 1] = np.nan
+    z[2, 2] = -1.0
+    normal = np.array(scene.gbuffer.normal)
+    normal[rng.random(z.shape) < 0.2] = 0.0
+    gb = ssfx.GBuffer.from_view_z(
+        scene.camera,
+        jnp.asarray(z),
+        jnp.asarray(normal),
+        roughness=0.2 * np.ones(z.shape, np.float32),
+    )
+    gb = eqx.tree_at(lambda g: g.normal, gb, jnp.asarray(normal))
+    return scene.camera, gb, scene.color
+
+
+def test_hostile_gbuffers_give_finite_values_and_gradients():
+    cam, gb, color = _hostile()
+    out = _jit(TINY)(gb, cam, color, SSRParams())
+    hiz = _jit(SSRConfig(steps=12, refine_steps=1, traversal="hiz"))
+    for leaf in (*out, *hiz(gb, cam, color, SSRParams())):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    assert bool(jnp.all((out.confidence >= 0) & (out.confidence <= 1)))
+    assert float(jnp.max(out.confidence[np.asarray(gb.sky)])) == 0.0
+    with jax.enable_x64(True):
+        cam64, gb64, c64 = to_float64((cam, gb, color))
+        p64 = to_float64(SSRParams())
+
+        def loss(p, z, c):
+            out = ssr(with_view_z(gb64, z), cam64, c, p, config=TINY)
+            return jnp.sum(out.radiance) + jnp.sum(out.confidence)
+
+        grads = jax.jit(jax.grad(loss, (0, 1, 2)), compiler_options=_FAST_COMPILE)(
+            p64, gb64.finite_view_z(), c64
+        )
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    # 1x1: the only ray leaves the screen at once.
+    scene = mirror_wall_scene(1, 1)
+
+    def one(p, z):
+        out = ssr(
+            with_view_z(scene.gbuffer, z), scene.camera, scene.color, p, config=TINY
+        )
+        return jnp.sum(out.confidence), out
+
+    (_, out), grads = jax.jit(
+        jax.value_and_grad(one, (0, 1), has_aux=True), compiler_options=_FAST_COMPILE
+    )(SSRParams(), scene.gbuffer.finite_view_z())
+    assert float(out.confidence[0, 0]) == 0.0
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+# -- transformations -------------------------------------------------------------
+
+
+def test_jit_eager_vmap_recompiles_and_keys():
+    scene = _scene(16, 12, roughness=0.3)
+    gb, cam, color = scene.gbuffer, scene.camera, scene.color
+    params = SSRParams(thickness=0.3)
+    traces = []
+
+    @functools.partial(jax.jit, compiler_options=_FAST_COMPILE)
+    def f(gb, cam, color, params, key):
+        traces.append(1)
+        return ssr(gb, cam, color, params, config=TINY, key=key)
+
+    key = jax.random.key(0)
+    eager = ssr(gb, cam, color, params, config=TINY)
+    jitted = f(gb, cam, color, params, key)
+    for a, b in zip(eager, jitted, strict=True):  # float32 rounding: ~1e-5
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    f(gb, cam, color, SSRParams(thickness=0.7, edge_fade=0.2, stride=2.0), key)
+    f(gb, cam, color, SSRParams(max_distance=np.float32(3), hit_softness=0), key)
+    assert len(traces) == 1, "new Params values must not recompile"
+    a = f(gb, cam, color, params, jax.random.key(3))
+    b = f(gb, cam, color, params, jax.random.key(3))
+    c = f(gb, cam, color, params, jax.random.key(4))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert float(jnp.max(jnp.abs(a.radiance - c.radiance))) > 1e-3
+    # vmap over frames (G-buffers, cameras, colours) and keys == a loop.
+    other = mirror_wall_scene(16, 12, roughness=0.1, origin=(-0.3, 1.2, 2.0))
+    stack = functools.partial(jax.tree_util.tree_map, lambda *x: jnp.stack(x))
+    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
+    batched = jax.jit(
+        jax.vmap(lambda g, c, col, k: ssr(g, c, col, params, config=TINY, key=k)),
+        compiler_options=_FAST_COMPILE,
+    )(
+        stack(gb, other.gbuffer),
+        stack(cam, other.camera),
+        stack(color, other.color),
+        keys,
+    )
+    for i, s in enumerate((scene, other)):
+        one = f(s.gbuffer, s.camera, s.color, params, keys[i])
+        np.testing.assert_allclose(batched.radiance[i], one.radiance, atol=1e-5)
+        np.testing.assert_allclose(batched.confidence[i], one.confidence, atol=1e-5)
+
+
+def test_more_rays_lower_the_noise_of_glossy_reflections():
+    scene = _scene(24, 18, roughness=0.25)
+    check = scene.floor
+
+    def spread(rays):
+        run = _jit(SSRConfig(steps=20, refine_steps=2, rays=rays))
+        outs = [
+            np.asarray(
+                run(
+                    scene.gbuffer,
+                    scene.camera,
+                    scene.color,
+                    SSRParams(),
+                    jax.random.key(k),
+                ).radiance  # fmt: skip
+            )
+            for k in range(4)
+        ]
+        return np.std(np.stack(outs), axis=0)[check].mean()
+
+    assert spread(8) < 0.6 * spread(1)
+
+
+def test_bad_arguments_name_the_argument():
+    scene = _scene(16, 12)
+    gb, cam, color = scene.gbuffer, scene.camera, scene.color
+    with raises_named("color"):
+        ssr(gb, cam, color[:, :-1], SSRParams())
+    with raises_named("color"):
+        ssr(gb, cam, color[..., 0], SSRParams())
+    with raises_named("color"):
+        ssr(gb, cam, jnp.ones((12, 16, 3), jnp.int32), SSRParams())
+    other = mirror_wall_scene(8, 6).camera
+    with raises_named("gbuffer"):
+        ssr(gb, other, color, SSRParams())
+    with raises_named("params"):
+        ssr(gb, cam, color, object())
+    with raises_named("config"):
+        ssr(gb, cam, color, SSRParams(), config=object())
+    with raises_named("key"):
+        ssr(gb, cam, color, SSRParams(), key=jnp.zeros(3))
+    for field, value in (
+        ("thickness", -1.0),
+        ("max_distance", 0.0),
+        ("stride", np.nan),
+        ("hit_softness", -0.1),
+        ("edge_fade", 0.7),
+        ("distance_fade", 0.0),
+        ("backface_fade", 1.5),
+        ("roughness_scale", -2.0),
+    ):
+        with raises_named(field):
+            SSRParams(**{field: value})
+    with raises_named("thickness"):
+        SSRParams(thickness=jnp.ones(2))
+    for field, value in (
+        ("steps", 0),
+        ("refine_steps", -1),
+        ("rays", 1.5),
+        ("traversal", "bvh"),
+        ("hiz_levels", -1),
+    ):
+        with raises_named(field):
+            SSRConfig(**{field: value})
+    # Values that arrive traced are checked at run time, naming the field.
+    with pytest.raises(Exception, match="thickness"):
+        jax.jit(lambda t: ssr(gb, cam, color, SSRParams(thickness=t)).confidence)(
+            jnp.float32(-1.0)
+        )
+
+
+def test_bounds_cover_every_field():
+    fields = {f.name for f in __import__("dataclasses").fields(SSRParams)}
+    assert set(SSRParams.bounds) == fields
+    for name, (lo, hi) in SSRParams.bounds.items():
+        inside = (lo + (hi if hi is not None else lo + 2.0)) / 2
+        SSRParams(**{name: inside})  # the middle of the interval is valid
