@@ -311,3 +311,15 @@ def test_fitted_ao_lowers_heldout_error_on_committed_references():
     # Measured at commit time (LM, 6 steps): train 0.0206 -> 0.0055, held-out
     # mirror 0.0116 -> 0.0093.
     assert after < 0.9 * before, (before, after, r.values)
+
+
+def test_taa_evaluation_reports_flicker_next_to_the_error():
+    """Task diagnostics: TAA's flicker is in every evaluation row, and TAA at its
+    defaults flickers less than its aliased input (measured 0.0136 vs 0.0190 on
+    the committed camera_path window)."""
+    samples = F.load_frames("taa", [REFERENCES / "aa_camera_path"])
+    row = F.evaluate("taa", F.get_task("taa").params(), samples)[
+        "aa_camera_path/frame_0007"
+    ]
+    assert {"mse", "psnr", "ssim", "flip", "flicker", "flicker_input"} <= set(row)
+    assert 0 < row["flicker"] < 0.9 * row["flicker_input"]

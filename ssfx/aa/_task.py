@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from ..fit._task import Sample, Task
+from ._metrics import flicker, static_mask
 from ._mlaa import MLAAConfig, MLAAParams, mlaa
 from ._taa import TAAConfig, TAAFrame, TAAParams, taa_sequence
 
@@ -135,14 +136,35 @@ def load_taa(folder: str | Path) -> list[Sample]:
             )
     frames, targets = load_taa_sequence(window)
     target = targets[-1]
-    return [Sample(frames, target, jnp.ones(target.shape[:2], jnp.float32))]
+    # The window's references ride along for the flicker diagnostic (its
+    # static mask); the effect itself reads only the frames.
+    inputs = (frames, targets)
+    return [Sample(inputs, target, jnp.ones(target.shape[:2], jnp.float32))]
 
 
-def apply_taa(params: TAAParams, inputs: TAAFrame, key=None):
+def apply_taa(params: TAAParams, inputs, key=None):
     """The last output of `taa_sequence` over the window (`key` is unused)."""
     del key
-    outputs, _ = taa_sequence(inputs, params, config=TAA_CONFIG)
+    frames, _ = inputs
+    outputs, _ = taa_sequence(frames, params, config=TAA_CONFIG)
     return outputs[-1]
+
+
+def taa_flicker(params: TAAParams, inputs, key=None) -> dict:
+    """Flicker of the TAA outputs over the window, in the references' static region.
+
+    Reported next to the per-frame error: a TAA fitted to the last frame alone
+    can trade ghosting for flicker (see `ssfx.aa.flicker`). `flicker_input` is
+    the aliased input's own flicker in the same region, for scale.
+    """
+    del key
+    frames, targets = inputs
+    outputs, _ = taa_sequence(frames, params, config=TAA_CONFIG)
+    mask = static_mask(targets)
+    return {
+        "flicker": flicker(outputs, mask=mask),
+        "flicker_input": flicker(frames.color, mask=mask),
+    }
 
 
 MLAA_TASK = Task(
@@ -164,4 +186,5 @@ TAA_TASK = Task(
     refs=("beauty", "taa"),
     load=load_taa,
     apply=apply_taa,
+    diagnostics=taa_flicker,
 )

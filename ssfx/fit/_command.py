@@ -131,7 +131,7 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def run_eval(args: argparse.Namespace) -> int:
     from . import _report
-    from ._evaluate import METRICS, evaluate, load_frames
+    from ._evaluate import evaluate, load_frames
     from ._task import get_task
 
     task = get_task(args.effect)
@@ -140,10 +140,11 @@ def run_eval(args: argparse.Namespace) -> int:
     data = load_frames(task, args.data)
     params = _report.load_params(task, args.params) if args.params else task.params()
     table = evaluate(task, params, data)
-    mean = {m: sum(row[m] for row in table.values()) / len(table) for m in METRICS}
-    rows = [[name, *[row[m] for m in METRICS]] for name, row in table.items()]
-    rows.append(["mean", *[mean[m] for m in METRICS]])
-    text = _report._table(["frame", *METRICS], rows)
+    columns = list(next(iter(table.values())))
+    mean = {m: sum(row[m] for row in table.values()) / len(table) for m in columns}
+    rows = [[name, *[row[m] for m in columns]] for name, row in table.items()]
+    rows.append(["mean", *[mean[m] for m in columns]])
+    text = _report._table(["frame", *columns], rows)
     print(text)
     out.mkdir(parents=True, exist_ok=True)
     source = args.params or "defaults"

@@ -116,6 +116,7 @@ def evaluate(
 
     Pixels with weight 0 are left out. PSNR and SSIM see the task's tonemap
     (`Task.tonemap`); FLIP runs in LDR mode for [0, 1] maps, HDR otherwise.
+    The task's `diagnostics` (if any) are added to every row.
     """
     from ..testing import _metrics as M
 
@@ -146,4 +147,13 @@ def evaluate(
             mode = "LDR" if task.tonemap is None else "HDR"
             row["flip"] = float(M.flip(a, r, mask, mode=mode).stats["mean"])
         out[name] = row
+    if task.diagnostics is not None:
+        key = jax.random.key(0) if key is None else key
+        names, batch = stack_samples(samples, "data")
+        extra = eqx.filter_jit(
+            lambda p, x, k: jax.vmap(task.diagnostics, in_axes=(None, 0, None))(p, x, k)
+        )(params, batch.inputs, key)
+        for m, values in extra.items():
+            for i, name in enumerate(names):
+                out[name][m] = float(values[i])
     return out

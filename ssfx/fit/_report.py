@@ -23,7 +23,7 @@ import equinox as eqx
 import numpy as np
 
 from ._domain import param_fields
-from ._evaluate import METRICS, evaluate, predict
+from ._evaluate import evaluate, predict
 from ._fit import FitResult
 from ._task import Sample, Task, get_task
 
@@ -408,12 +408,13 @@ def write_report(
         }
         metrics["heldout_metrics"] = tables
         means = {lab: _mean_metrics(t) for lab, t in tables.items()}
+        columns = list(next(iter(means.values())))
         metrics["heldout_metrics_mean"] = means
         lines += ["## Held-out metrics (mean over frames)", ""]
         lines.append(
             _table(
-                ["params", *METRICS],
-                [[lab, *[means[lab][m] for m in METRICS]] for lab in means],
+                ["params", *columns],
+                [[lab, *[means[lab][m] for m in columns]] for lab in means],
             )
         )
         lines += [

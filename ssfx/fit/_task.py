@@ -58,6 +58,9 @@ class Task:
     - `apply`: `(params, inputs, key) -> prediction`, unbatched, pure and
       jittable; `key` is fixed across iterations of a fit (common random
       numbers).
+    - `diagnostics`: optional `(params, inputs, key) -> {name: scalar}` of
+      extra measures the evaluation reports next to the image metrics (lower
+      is better), such as TAA's flicker between consecutive frames.
     - `tonemap`: how the evaluation metrics (PSNR, SSIM) map the images to
       display values: `"reinhard"` for radiance, `None` for maps already in
       [0, 1] (ambient visibility), as in `ssfx.testing`.
@@ -71,6 +74,9 @@ class Task:
     load: Callable[[Path], list[Sample] | dict[str, Sample]]
     apply: Callable[[Any, PyTree[Array], PRNGKeyArray], Float[Array, "h w *c"]]
     tonemap: str | None = "reinhard"
+    diagnostics: (
+        Callable[[Any, PyTree[Array], PRNGKeyArray], dict[str, Array]] | None
+    ) = None
 
 
 #: Task name -> "module:attribute" defining it (imported on first use).
