@@ -95,6 +95,16 @@ def test_solvers_recover_known_parameters(solver):
     assert r.effect_evaluations == r.evaluations * 3
 
 
+def test_optax_minibatches_of_frames_recover_known_parameters():
+    """Stochastic path: 2 of 4 frames per step (deterministic given the key)."""
+    r = F.fit(toy, START, toy_samples(4), fields=FIELDS, solver=optax.adam(0.03),
+              batch_size=2, max_steps=900)  # fmt: skip
+    assert max(_rel_err(r, TRUE).values()) < 0.01, r.values
+    assert r.effect_evaluations == 900 * 2
+    with pytest.raises(ValueError, match="batch_size"):
+        F.fit(toy, START, toy_samples(4), fields=FIELDS, batch_size=2)
+
+
 @pytest.mark.parametrize("loss", ["relmse", "ssim"])
 def test_other_losses_recover_known_parameters(loss):
     solver = "lm" if loss == "relmse" else "bfgs"
