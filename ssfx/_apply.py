@@ -109,6 +109,38 @@ def _jsonable(module) -> dict:
     }
 
 
+def _json_files(params: Path | None, config: Path | None) -> tuple[dict, dict]:
+    """The `--params` values (a bare object or an `ssfx fit` params.json) and
+    the `--config` values."""
+    p = {}
+    if params is not None:
+        p = load_json_object(params, what="--params")
+        p = p.get("params", p) if isinstance(p.get("params"), dict) else p
+    c = load_json_object(config, what="--config") if config is not None else {}
+    return p, c
+
+
+def _colour_frame(gbuffer: Path, color: Path | None, default: str):
+    """`(gbuffer, camera, rgb)` of a frame: the G-buffer (a file or its frame
+    folder) and a colour image of its size (default: `default` next to it)."""
+    from . import io
+
+    source = Path(gbuffer)
+    if source.is_dir():
+        source = source / "gbuffer.exr"
+    color_path = Path(color) if color is not None else source.parent / default
+    if not color_path.is_file():
+        raise ValueError(f"--color: no such file {color_path}")
+    gb, camera = io.read_gbuffer(source)
+    image = io.read_image(color_path)
+    if image.ndim != 3 or image.shape[:2] != tuple(camera.shape):
+        raise ValueError(
+            f"--color: {color_path} is {image.shape} but the G-buffer is "
+            f"{tuple(camera.shape)} (height, width)"
+        )
+    return gb, camera, image[..., :3]
+
+
 def apply_ssr(
     gbuffer: Path,
     out: Path,
@@ -129,30 +161,14 @@ def apply_ssr(
 
     from . import io, ssr
 
-    source = Path(gbuffer)
-    if source.is_dir():
-        source = source / "gbuffer.exr"
-    color_path = Path(color) if color is not None else source.parent / "ref_beauty.exr"
-    if not color_path.is_file():
-        raise ValueError(f"--color: no such file {color_path}")
-    p = {}
-    if params is not None:
-        p = load_json_object(params, what="--params")
-        p = p.get("params", p) if isinstance(p.get("params"), dict) else p
-    c = load_json_object(config, what="--config") if config is not None else {}
+    p, c = _json_files(params, config)
     effect_params = module_from_dict(ssr.SSRParams, p, what="--params")
     effect_config = module_from_dict(ssr.SSRConfig, c, what="--config")
-    gb, camera = io.read_gbuffer(source)
-    image = io.read_image(color_path)
-    if image.ndim != 3 or image.shape[:2] != tuple(camera.shape):
-        raise ValueError(
-            f"--color: {color_path} is {image.shape} but the G-buffer is "
-            f"{tuple(camera.shape)} (height, width)"
-        )
+    gb, camera, image = _colour_frame(gbuffer, color, "ref_beauty.exr")
     run = jax.jit(
         lambda g, cam, col, prm: ssr.ssr(g, cam, col, prm, config=effect_config)
     )
-    result = jax.device_get(run(gb, camera, image[..., :3], effect_params))
+    result = jax.device_get(run(gb, camera, image, effect_params))
     return io.write_image(
         out,
         result.radiance,
@@ -193,31 +209,16 @@ def apply_aa(
 
     if method not in ("mlaa", "taa"):
         raise ValueError(f"effect must be mlaa or taa, got {method!r}")
-    p = {}
-    if params is not None:
-        p = load_json_object(params, what="--params")
-        p = p.get("params", p) if isinstance(p.get("params"), dict) else p
-    c = load_json_object(config, what="--config") if config is not None else {}
+    p, c = _json_files(params, config)
     source = Path(gbuffer)
     if method == "mlaa":
         effect_params = module_from_dict(aa.MLAAParams, p, what="--params")
         effect_config = module_from_dict(aa.MLAAConfig, c, what="--config")
-        if source.is_dir():
-            source = source / "gbuffer.exr"
-        color_path = Path(color) if color is not None else source.parent / "ref_aa.exr"
-        if not color_path.is_file():
-            raise ValueError(f"--color: no such file {color_path}")
-        gb, camera = io.read_gbuffer(source)
-        image = io.read_image(color_path)
-        if image.ndim != 3 or image.shape[:2] != tuple(camera.shape):
-            raise ValueError(
-                f"--color: {color_path} is {image.shape} but the G-buffer is "
-                f"{tuple(camera.shape)} (height, width)"
-            )
+        gb, camera, image = _colour_frame(gbuffer, color, "ref_aa.exr")
         run = jax.jit(
             lambda x, g, prm: aa.mlaa(x, prm, gbuffer=g, config=effect_config)
         )
-        result = jax.device_get(run(image[..., :3], gb, effect_params))
+        result = jax.device_get(run(image, gb, effect_params))
         layers = {}
     else:
         from .aa._task import load_taa_sequence
@@ -275,30 +276,14 @@ def apply_dof(
 
     from . import dof as dof_module, io
 
-    source = Path(gbuffer)
-    if source.is_dir():
-        source = source / "gbuffer.exr"
-    color_path = Path(color) if color is not None else source.parent / "ref_beauty.exr"
-    if not color_path.is_file():
-        raise ValueError(f"--color: no such file {color_path}")
-    p = {}
-    if params is not None:
-        p = load_json_object(params, what="--params")
-        p = p.get("params", p) if isinstance(p.get("params"), dict) else p
-    c = load_json_object(config, what="--config") if config is not None else {}
+    p, c = _json_files(params, config)
     effect_params = module_from_dict(dof_module.DoFParams, p, what="--params")
     effect_config = module_from_dict(dof_module.DoFConfig, c, what="--config")
-    gb, camera = io.read_gbuffer(source)
-    image = io.read_image(color_path)
-    if image.ndim != 3 or image.shape[:2] != tuple(camera.shape):
-        raise ValueError(
-            f"--color: {color_path} is {image.shape} but the G-buffer is "
-            f"{tuple(camera.shape)} (height, width)"
-        )
+    gb, camera, image = _colour_frame(gbuffer, color, "ref_beauty.exr")
     run = jax.jit(
         lambda col, g, cam, prm: dof_module.dof(col, g, cam, prm, config=effect_config)
     )
-    result = jax.device_get(run(image[..., :3], gb, camera, effect_params))
+    result = jax.device_get(run(image, gb, camera, effect_params))
     return io.write_image(
         out,
         result,

@@ -46,3 +46,34 @@ def check_value(name: str, ok, expected: str, got) -> None:
     """Raise `ValueError` when a concrete check fails; skip under tracing."""
     if is_concrete(ok) and not bool(np.all(np.asarray(ok))):
         raise ValueError(f"`{name}` must be {expected}, got {got}")
+
+
+def check_params_at_runtime(params):
+    """`params` with every `Params._rules()` check attached as `eqx.error_if`.
+
+    Construction checks concrete values; this catches values that arrive traced
+    (inside `jit`, `grad` or `vmap`), once, at an effect's entry point. `_rules`
+    yields `(field, ok, expected)` per field.
+    """
+    import equinox as eqx
+
+    for name, ok, what in params._rules():
+        value = eqx.error_if(
+            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
+        )
+        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
+    return params
+
+
+def check_key(key) -> None:
+    """Raise `ValueError` unless `key` is None or one PRNG key (typed or raw)."""
+    if key is None:
+        return
+    dtype = getattr(key, "dtype", None)
+    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
+    if not ((typed and np.shape(key) == ()) or raw):
+        raise ValueError(
+            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
+            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
+        )

@@ -22,6 +22,7 @@ import argparse
 import json
 import re
 import sys
+from functools import partial
 from pathlib import Path
 
 _PROG = "ssfx"
@@ -403,12 +404,8 @@ def _cmd_apply(args) -> int:
         raise _UsageError(f"{out} exists (use --force to overwrite)")
     if not out.parent.is_dir():
         raise _UsageError(f"output folder {out.parent} does not exist")
-    if args.effect == "ssr":
-        return _cmd_apply_ssr(args, out)
-    if args.effect == "dof":
-        return _cmd_apply_dof(args, out)
-    if args.effect in ("mlaa", "taa"):
-        return _cmd_apply_aa(args, out)
+    if args.effect != "ao":
+        return _cmd_apply_colour(args, out)
     if args.method is None:
         raise _UsageError("apply ao needs --method ssao, hbao or gtao")
     try:
@@ -429,68 +426,27 @@ def _cmd_apply(args) -> int:
     return 0
 
 
-def _cmd_apply_aa(args, out: Path) -> int:
-    from ssfx._apply import apply_aa
+def _cmd_apply_colour(args, out: Path) -> int:
+    """`ssfx apply ssr|dof|mlaa|taa`: the effects that also read a colour image."""
+    from ssfx import _apply
     from ssfx.io import ExrError
 
+    options = {
+        "color": None if args.color is None else Path(args.color),
+        "params": None if args.params is None else Path(args.params),
+        "config": None if args.config is None else Path(args.config),
+        "overwrite": args.force,
+    }
+    if args.effect in ("mlaa", "taa"):
+        run = partial(_apply.apply_aa, method=args.effect)
+    else:
+        run = {"ssr": _apply.apply_ssr, "dof": _apply.apply_dof}[args.effect]
     try:
-        written = apply_aa(
-            Path(args.gbuffer),
-            out,
-            method=args.effect,
-            color=None if args.color is None else Path(args.color),
-            params=None if args.params is None else Path(args.params),
-            config=None if args.config is None else Path(args.config),
-            overwrite=args.force,
-        )
+        written = run(Path(args.gbuffer), out, **options)
     except ExrError as e:
         _error("apply", str(e))
         return EXIT_FAILURE
     except ValueError as e:  # bad --gbuffer, --color, --params or --config
-        raise _UsageError(str(e)) from None
-    print(f"wrote {written}")
-    return 0
-
-
-def _cmd_apply_dof(args, out: Path) -> int:
-    from ssfx._apply import apply_dof
-    from ssfx.io import ExrError
-
-    try:
-        written = apply_dof(
-            Path(args.gbuffer),
-            out,
-            color=None if args.color is None else Path(args.color),
-            params=None if args.params is None else Path(args.params),
-            config=None if args.config is None else Path(args.config),
-            overwrite=args.force,
-        )
-    except ExrError as e:
-        _error("apply", str(e))
-        return EXIT_FAILURE
-    except ValueError as e:  # bad --color, --params or --config
-        raise _UsageError(str(e)) from None
-    print(f"wrote {written}")
-    return 0
-
-
-def _cmd_apply_ssr(args, out: Path) -> int:
-    from ssfx._apply import apply_ssr
-    from ssfx.io import ExrError
-
-    try:
-        written = apply_ssr(
-            Path(args.gbuffer),
-            out,
-            color=None if args.color is None else Path(args.color),
-            params=None if args.params is None else Path(args.params),
-            config=None if args.config is None else Path(args.config),
-            overwrite=args.force,
-        )
-    except ExrError as e:
-        _error("apply", str(e))
-        return EXIT_FAILURE
-    except ValueError as e:  # bad --color, --params or --config
         raise _UsageError(str(e)) from None
     print(f"wrote {written}")
     return 0

@@ -57,3 +57,30 @@ def test_apply_errors(tmp_path, capsys):
     assert main([*base, "--method", "ssao"]) == 2
     assert "--force" in capsys.readouterr().err
     assert out.read_bytes() == b"x"
+
+
+def test_apply_dof_matches_the_library_and_reads_fitted_params(tmp_path):
+    """`ssfx apply dof` with an `ssfx fit`-style params.json equals `ssfx.dof.dof`."""
+    import jax
+
+    from ssfx import dof
+
+    frame = Path(__file__).parent / "references" / "dof_depth_range" / "frame_0000"
+    values = {"aperture_radius": 0.02, "focus_distance": 2.5}
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"format": "ssfx.params", "params": values}))
+    out = tmp_path / "dof.exr"
+    argv = ["apply", "dof", "--gbuffer", str(frame), "--out", str(out),
+            "--params", str(params)]  # fmt: skip
+    assert main(argv) == 0
+    got = ssfx.io.read_image(out)
+    gb, cam = ssfx.io.read_gbuffer(frame / "gbuffer.exr")
+    color = ssfx.io.read_image(frame / "ref_beauty.exr")[..., :3]
+    want = jax.jit(lambda c, g, k, p: dof.dof(c, g, k, p))(
+        color, gb, cam, dof.DoFParams(**values)
+    )
+    np.testing.assert_allclose(got[..., :3], np.asarray(want), atol=1e-6)
+    assert main(argv) == 2  # exists: not overwritten without --force
+    bad = tmp_path / "c.exr"
+    assert main(["apply", "dof", "--gbuffer", str(frame), "--out", str(bad),
+                 "--color", str(tmp_path / "none.exr")]) == 2  # fmt: skip

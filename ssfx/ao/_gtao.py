@@ -73,7 +73,12 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .._camera import Camera
-from .._checks import check_shape, check_value
+from .._checks import (
+    check_key as _check_key,
+    check_params_at_runtime as _check_params_at_runtime,
+    check_shape,
+    check_value,
+)
 from .._gbuffer import GBuffer
 from .._safe import TINY, safe_div, safe_sqrt
 from ._common import (
@@ -310,30 +315,6 @@ _PARAM_FIELDS = (
     "softness",
     "depth_bias",
 )
-
-
-def _check_params_at_runtime(params: GTAOParams) -> GTAOParams:
-    # Construction already checked concrete values; this catches values that
-    # arrive traced (inside jit, grad or vmap), once, at the entry point.
-    for name, ok, what in params._rules():
-        value = eqx.error_if(
-            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
-        )
-        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
-    return params
-
-
-def _check_key(key) -> None:
-    if key is None:
-        return
-    dtype = getattr(key, "dtype", None)
-    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
-    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
-    if not ((typed and np.shape(key) == ()) or raw):
-        raise ValueError(
-            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
-            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
-        )
 
 
 # -- 3-vectors as tuples of (h, w) maps (image axes stay minor) ---------------

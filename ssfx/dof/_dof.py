@@ -86,7 +86,13 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .._camera import Camera
-from .._checks import check_floating, check_shape, check_value
+from .._checks import (
+    check_floating,
+    check_key as _check_key,
+    check_params_at_runtime as _check_params_at_runtime,
+    check_shape,
+    check_value,
+)
 from .._gbuffer import GBuffer
 
 #: The mip factors of the pre-filtered variant: powers of two, so that the
@@ -212,30 +218,6 @@ _PARAM_FIELDS = (
     "depth_softness",
     "near_transition_px",
 )
-
-
-def _check_params_at_runtime(params: DoFParams) -> DoFParams:
-    # Construction checked concrete values; this catches traced ones (inside
-    # jit, grad or vmap), once, at the entry point.
-    for name, ok, what in params._rules():
-        value = eqx.error_if(
-            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
-        )
-        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
-    return params
-
-
-def _check_key(key) -> None:
-    if key is None:
-        return
-    dtype = getattr(key, "dtype", None)
-    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
-    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
-    if not ((typed and np.shape(key) == ()) or raw):
-        raise ValueError(
-            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
-            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
-        )
 
 
 def _check_params_type(params) -> None:

@@ -74,7 +74,13 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .._camera import Camera
-from .._checks import check_floating, check_shape, check_value
+from .._checks import (
+    check_floating,
+    check_key as _check_key,
+    check_params_at_runtime as _check_params_at_runtime,
+    check_shape,
+    check_value,
+)
 from .._gbuffer import GBuffer
 from .._safe import TINY
 from ..ao._common import (
@@ -241,28 +247,6 @@ class SSRResult(NamedTuple):
 
     radiance: Float[Array, "h w c"]
     confidence: Float[Array, "h w"]
-
-
-def _check_params_at_runtime(params: SSRParams) -> SSRParams:
-    for name, ok, what in params._rules():
-        value = eqx.error_if(
-            getattr(params, name), ~ok, f"`params.{name}` must be {what}"
-        )
-        params = eqx.tree_at(lambda p, n=name: getattr(p, n), params, value)
-    return params
-
-
-def _check_key(key) -> None:
-    if key is None:
-        return
-    dtype = getattr(key, "dtype", None)
-    typed = dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
-    raw = dtype == jnp.uint32 and tuple(np.shape(key)) == (2,)
-    if not ((typed and np.shape(key) == ()) or raw):
-        raise ValueError(
-            "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
-            f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
-        )
 
 
 def _dot(a, b):
