@@ -9,6 +9,7 @@ import pytest
 import ssfx
 from ssfx.aa import MLAAConfig, MLAAParams, detect_edges, mlaa
 
+from ._ao_scenes import to_float64
 from .helpers import directional_fd_check, raises_named, tilted_camera
 
 COLOR = MLAAConfig(edges="color")
@@ -130,15 +131,6 @@ def test_hard_limit_is_classic_mlaa_on_a_u_shape():
     assert np.abs(out - img).max() > 0.05
 
 
-def _f64(tree):
-    def cast(x):
-        if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating):
-            return x.astype(jnp.float64)
-        return x
-
-    return jax.tree_util.tree_map(cast, tree)
-
-
 def soft_scene(h, w):
     """A sloped edge where colour, depth and normal differences all sit near
     their thresholds (so every threshold has a gradient), plus noise so that
@@ -159,8 +151,8 @@ def soft_scene(h, w):
 def test_gradients_match_finite_differences_float64():
     with jax.enable_x64(True):
         img, gb = soft_scene(10, 14)
-        img, gb = jnp.asarray(img, jnp.float64), _f64(gb)
-        params = _f64(
+        img, gb = jnp.asarray(img, jnp.float64), to_float64(gb)
+        params = to_float64(
             MLAAParams(
                 color_threshold=0.06,
                 depth_threshold=0.09,
