@@ -19,8 +19,9 @@ from ssfx.aa import (
     taa_update,
 )
 
+from ._ao_scenes import to_float64
 from .helpers import raises_named, tilted_camera
-from .test_mlaa import _f64, halfplane
+from .test_mlaa import halfplane
 
 H, W = 16, 24
 
@@ -203,8 +204,8 @@ def gradient_sequence(n=3, h=8, w=10):
 
 def test_gradients_through_the_sequence_match_finite_differences_float64():
     with jax.enable_x64(True):
-        frames = _f64(gradient_sequence())
-        params = _f64(
+        frames = to_float64(gradient_sequence())
+        params = to_float64(
             TAAParams(alpha=0.3, gamma=0.8, depth_threshold=0.05, normal_threshold=0.05)
         )
         fields = list(TAAParams.bounds)
