@@ -130,7 +130,6 @@ def fit_task(
         out_dir / name,
         task,
         results,
-        train=train,
         heldout=heldout,
         overwrite=overwrite,
     )

@@ -77,3 +77,15 @@ def check_key(key) -> None:
             "`key` must be a single PRNG key (`jax.random.key(seed)`) or None, got "
             f"{type(key).__name__} of shape {np.shape(key)} and dtype {dtype}"
         )
+
+
+def as_param(x) -> jax.Array:
+    """The `Params` field converter: `jnp.asarray`, floating, never weakly typed.
+
+    A weakly typed scalar (from a Python float) and a strongly typed one are
+    different to `jit`'s cache; making every field strong means a new value of
+    any kind never recompiles. Integers become float32.
+    """
+    x = jnp.asarray(x)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    return jnp.asarray(x, dtype=dtype)

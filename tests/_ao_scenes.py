@@ -179,3 +179,28 @@ def check_transformations(effect, config, params, other_params):
     )(gbs, cams, keys)
     for i, (g, c) in enumerate(((gb, cam), (gb2, cam2))):
         np.testing.assert_allclose(batched[i], f(g, c, params, keys[i]), atol=1e-6)
+
+
+def check_hard_test_limit(monkeypatch, jit_effect, make_params, softnesses):
+    """As `softness -> 0` the relaxed tests converge to the hard step, monotonically.
+
+    `jit_effect()` returns a freshly jitted `(gbuffer, camera, params) -> AV`
+    (fresh, so that it traces again after `ssfx.ao._common.smooth_step` is
+    replaced by the hard step); `make_params(softness)` the Params; the three
+    `softnesses` decrease, the last one ~0.
+    """
+    from ssfx.ao import _common as ao_common
+
+    cam, gb = depth_step_scene()
+    f = jit_effect()
+    soft = [f(gb, cam, make_params(s)) for s in softnesses]
+
+    def hard_step(x, softness):
+        return jnp.where(jnp.asarray(x) > 0, 1.0, 0.0)
+
+    monkeypatch.setattr(ao_common, "smooth_step", hard_step)
+    hard = jit_effect()(gb, cam, make_params(softnesses[-1]))
+    assert float(jnp.min(hard)) < 0.9, "the step must occlude something"
+    errors = [float(jnp.max(jnp.abs(s - hard))) for s in soft]
+    assert errors[2] < 1e-6, errors
+    assert errors[0] >= errors[1] >= errors[2], errors

@@ -5,14 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ssfx.ao import HBAOConfig, HBAOParams, _common as ao_common, hbao
+from ssfx.ao import HBAOConfig, HBAOParams, hbao
 
 from ._ao_scenes import (
     check_gradients,
+    check_hard_test_limit,
     check_transformations,
     crease_reference_av,
     crease_scene,
-    depth_step_scene,
     facing_plane,
     hostile_scene,
     to_float64,
@@ -139,20 +139,13 @@ def test_all_directions_off_screen_reads_one():
 
 
 def test_hard_test_limit_on_a_depth_step(monkeypatch):
-    cam, gb = depth_step_scene()
     config = HBAOConfig(directions=4, steps=4, falloff="constant", blur_passes=0)
-    f = _jit(config)
-    soft = [f(gb, cam, HBAOParams(radius=0.8, softness=s)) for s in (3e-2, 3e-3, 1e-9)]
-
-    def hard_step(x, softness):
-        return jnp.where(jnp.asarray(x) > 0, 1.0, 0.0)
-
-    monkeypatch.setattr(ao_common, "smooth_step", hard_step)
-    hard = _jit(config)(gb, cam, HBAOParams(radius=0.8, softness=1e-9))
-    assert float(jnp.min(hard)) < 0.9, "the step must occlude something"
-    errors = [float(jnp.max(jnp.abs(s - hard))) for s in soft]
-    assert errors[2] < 1e-6, errors
-    assert errors[0] >= errors[1] >= errors[2], errors
+    check_hard_test_limit(
+        monkeypatch,
+        lambda: _jit(config),
+        lambda s: HBAOParams(radius=0.8, softness=s),
+        (3e-2, 3e-3, 1e-9),
+    )
 
 
 # -- transformations and randomness ----------------------------------------------

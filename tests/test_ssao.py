@@ -5,14 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ssfx.ao import SSAOConfig, SSAOParams, _common as ao_common, ssao
+from ssfx.ao import SSAOConfig, SSAOParams, ssao
 
 from ._ao_scenes import (
     check_gradients,
+    check_hard_test_limit,
     check_transformations,
     crease_reference_av,
     crease_scene,
-    depth_step_scene,
     facing_plane,
     hostile_scene,
     to_float64,
@@ -148,20 +148,13 @@ def test_all_samples_off_screen_reads_one():
 
 
 def test_hard_test_limit_on_a_depth_step(monkeypatch):
-    cam, gb = depth_step_scene()
     config = SSAOConfig(samples=8, blur_passes=0, falloff="linear")
-    f = _jit(config)
-    soft = [f(gb, cam, SSAOParams(radius=0.8, softness=s)) for s in (1e-2, 1e-3, 1e-9)]
-
-    def hard_step(x, softness):
-        return jnp.where(jnp.asarray(x) > 0, 1.0, 0.0)
-
-    monkeypatch.setattr(ao_common, "smooth_step", hard_step)
-    hard = _jit(config)(gb, cam, SSAOParams(radius=0.8, softness=1e-9))
-    assert float(jnp.min(hard)) < 0.9, "the step must occlude something"
-    errors = [float(jnp.max(jnp.abs(s - hard))) for s in soft]
-    assert errors[2] < 1e-6, errors
-    assert errors[0] >= errors[1] >= errors[2], errors
+    check_hard_test_limit(
+        monkeypatch,
+        lambda: _jit(config),
+        lambda s: SSAOParams(radius=0.8, softness=s),
+        (1e-2, 1e-3, 1e-9),
+    )
 
 
 # -- transformations and randomness ----------------------------------------------

@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._checks import check_floating, check_shape, check_value
+from .._checks import as_param as _as_param, check_floating, check_shape, check_value
 from .._gbuffer import GBuffer
 from .._safe import safe_div, safe_normalize
 from ._color import perceptual_luma
@@ -64,13 +64,6 @@ _EDGE_SOURCES = ("color", "geometry", "both")
 SEARCH_STEPS = {"low": 4, "medium": 8, "high": 16, "ultra": 32}
 #: SMAA's preset luma thresholds (`SMAA_THRESHOLD`) for the same presets.
 THRESHOLDS = {"low": 0.15, "medium": 0.1, "high": 0.1, "ultra": 0.05}
-
-
-def _as_param(x) -> Array:
-    """`jnp.asarray`, floating and strongly typed (new values never recompile)."""
-    x = jnp.asarray(x)
-    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
-    return jnp.asarray(x, dtype=dtype)
 
 
 class MLAAConfig(eqx.Module):

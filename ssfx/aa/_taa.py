@@ -49,11 +49,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._camera import Camera
-from .._checks import check_floating, check_shape, check_value
+from .._checks import as_param as _as_param, check_floating, check_shape, check_value
 from .._gbuffer import GBuffer
 from .._safe import safe_div, safe_normalize, safe_sqrt
 from ._color import rgb_to_ycocg, ycocg_to_rgb
-from ._mlaa import _as_param, _inside, _interval, check_params_at_runtime
+from ._mlaa import _inside, _interval, check_params_at_runtime
 
 Resample = Literal["bilinear", "catmull_rom"]
 Box = Literal["minmax", "variance"]

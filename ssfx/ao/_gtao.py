@@ -74,6 +74,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .._camera import Camera
 from .._checks import (
+    as_param as _as_param,
     check_key as _check_key,
     check_params_at_runtime as _check_params_at_runtime,
     check_shape,
@@ -122,18 +123,6 @@ _MAX_PLANE_CORRECTION = 0.5
 #: `dot(n_geo, ray)` above which a pixel's plane is treated as edge-on (no
 #: extrapolation): keeps the slope finite.
 _EDGE_ON = -1e-3
-
-
-def _as_param(x) -> Array:
-    """`jnp.asarray`, floating, and never weakly typed.
-
-    A weakly typed scalar (from a Python float) and a strongly typed one are
-    different to `jit`'s cache; making every field strong means a new value of
-    any kind never recompiles.
-    """
-    x = jnp.asarray(x)
-    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
-    return jnp.asarray(x, dtype=dtype)
 
 
 class GTAOConfig(eqx.Module):

@@ -87,6 +87,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .._camera import Camera
 from .._checks import (
+    as_param as _as_param,
     check_floating,
     check_key as _check_key,
     check_params_at_runtime as _check_params_at_runtime,
@@ -99,14 +100,6 @@ from .._gbuffer import GBuffer
 #: box filter is one level of a mip pyramid; 4 already has 34% more error
 #: than 2 on the committed reference (docs/dof.md), so no larger factor.
 DOWNSAMPLE_FACTORS = (1, 2, 4)
-
-
-def _as_param(x) -> Array:
-    """`jnp.asarray`, floating, and never weakly typed (a new value never
-    recompiles; see `ssfx.ao.GTAOParams`)."""
-    x = jnp.asarray(x)
-    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
-    return jnp.asarray(x, dtype=dtype)
 
 
 class DoFConfig(eqx.Module):

@@ -117,7 +117,7 @@ def run_fit(args: argparse.Namespace) -> int:
         overwrite=args.force,
     )
     report = _report.write_report(
-        out, task, results, train=train, heldout=heldout, overwrite=args.force
+        out, task, results, heldout=heldout, overwrite=args.force
     )
     for label, r in results.items():
         held = f", held-out {r.heldout_loss.mean():.4g}" if len(r.heldout_loss) else ""

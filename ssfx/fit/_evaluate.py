@@ -111,12 +111,14 @@ def evaluate(
     *,
     key: PRNGKeyArray | None = None,
     metrics: Sequence[str] = METRICS,
+    predictions: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, dict[str, float]]:
     """Per-sample metrics of `params` against the references: `{name: {metric: v}}`.
 
     Pixels with weight 0 are left out. PSNR and SSIM see the task's tonemap
     (`Task.tonemap`); FLIP runs in LDR mode for [0, 1] maps, HDR otherwise.
-    The task's `diagnostics` (if any) are added to every row.
+    The task's `diagnostics` (if any) are added to every row. `predictions`
+    (from `predict`, same params) saves running the effect again.
     """
     from ..testing import _metrics as M
 
@@ -124,7 +126,9 @@ def evaluate(
     unknown = [m for m in metrics if m not in METRICS]
     if unknown:
         raise ValueError(f"metrics must be among {', '.join(METRICS)}, got {unknown}")
-    preds = predict(task, params, samples, key=key)
+    preds = (
+        predict(task, params, samples, key=key) if predictions is None else predictions
+    )
     out: dict[str, dict[str, float]] = {}
     for name, s in samples.items():
         a = preds[name]

@@ -252,7 +252,6 @@ def write_report(
     task: Task | str,
     results: Mapping[str, FitResult],
     *,
-    train: Mapping[str, Sample] | None = None,
     heldout: Mapping[str, Sample] | None = None,
     key=None,
     max_maps: int = 4,
@@ -403,8 +402,12 @@ def write_report(
     lines += ["## Training loss", "", "![loss](loss.png)", ""]
 
     if heldout:
+        preds = {
+            lab: predict(task, p, heldout, key=key) for lab, p in label_params.items()
+        }
         tables = {
-            lab: evaluate(task, p, heldout, key=key) for lab, p in label_params.items()
+            lab: evaluate(task, p, heldout, key=key, predictions=preds[lab])
+            for lab, p in label_params.items()
         }
         metrics["heldout_metrics"] = tables
         means = {lab: _mean_metrics(t) for lab, t in tables.items()}
@@ -433,10 +436,6 @@ def write_report(
             )
         )
         shown = names[:max_maps]
-        preds = {
-            lab: predict(task, p, {n: heldout[n] for n in shown}, key=key)
-            for lab, p in label_params.items()
-        }
         refs = {n: np.asarray(heldout[n].target, np.float64) for n in shown}
         weights = {n: np.asarray(heldout[n].weight) for n in shown}
         _atomic_write(

@@ -75,6 +75,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .._camera import Camera
 from .._checks import (
+    as_param as _as_param,
     check_floating,
     check_key as _check_key,
     check_params_at_runtime as _check_params_at_runtime,
@@ -114,13 +115,6 @@ _NEAR_MARGIN = 1.01
 #: screen projects to a point; its samples then stay on the pixel (and find
 #: nothing, as they should).
 _MIN_SEGMENT_PX = 1e-3
-
-
-def _as_param(x) -> Array:
-    """`jnp.asarray`, floating and never weakly typed (new values never recompile)."""
-    x = jnp.asarray(x)
-    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
-    return jnp.asarray(x, dtype=dtype)
 
 
 class SSRConfig(eqx.Module):
