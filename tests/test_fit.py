@@ -150,7 +150,9 @@ def test_objective_does_not_recompile_across_iterations():
         F.fit(toy, START, toy_samples(), fields=FIELDS, max_steps=steps)
         counts.append(TRACES["n"])
     assert counts[0] == counts[1], counts  # traces do not grow with iterations
-    assert counts[0] <= 8
+    # Shape checks (2), the LM scale's Jacobian, the solver's init and step
+    # (a linearisation), the scores: a bounded set, whatever the step count.
+    assert counts[0] <= 9
 
 
 def test_domain_keeps_parameters_valid():

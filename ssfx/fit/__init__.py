@@ -3,7 +3,9 @@
 `fit` is the entry point; it takes a `ssfx.tasks.Task` (or its name in the
 task table, `ssfx.tasks.TASKS`), or any function `(params, inputs, key) ->
 prediction` with its `Sample`s. `evaluate` scores parameters with the
-metrics of `ssfx.testing`. The engine knows no effect by name.
+metrics of `ssfx.testing`. `stream_frames` reads a dataset's frames from
+disk as a fit needs them (`load_frames` holds them in memory). The engine
+knows no effect by name.
 """
 
 from .._task import Sample as Sample, Task as Task
@@ -36,3 +38,4 @@ from ._report import (
     save_params as save_params,
     write_report as write_report,
 )
+from ._stream import FrameStream as FrameStream, stream_frames as stream_frames

@@ -24,9 +24,13 @@ so the objective is a deterministic function of the parameters.
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import equinox as eqx
@@ -41,6 +45,7 @@ from jaxtyping import PRNGKeyArray
 from .._task import Sample, Task
 from ._domain import Bounds, Domain
 from ._losses import MSE, SSIM, RelMSE, get_loss
+from ._stream import FrameStream, Source
 
 
 class FitError(RuntimeError):
@@ -101,7 +106,14 @@ class FitResult:
       (compilation included); `result`: the solver's outcome by name
       (`"successful"`, `"max_steps_reached"`, ...); `converged`.
     - `train_names`, `train_loss0`, `train_loss`: per-frame loss before and
-      after; `heldout_*` the same on the held-out frames (empty without).
+      after; `heldout_*` the same on the held-out (validation) frames (empty
+      without).
+    - `val_history`: `(m, 3)` array of `(step, objective evaluations so far,
+      validation loss)` of the winning start (empty without held-out frames).
+    - `starts`: one dict per start (`values0`, `values`, `steps`, `result`,
+      `train_loss`, `val_loss`, `best_step`); `best_start` is the winner's
+      index. `fitted_frames`: frames the solver saw at once (`subsample`).
+    - `result` is `"early_stopped"` when `patience` ran out.
     """
 
     params: Any
@@ -125,6 +137,12 @@ class FitResult:
     heldout_loss0: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     heldout_loss: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     devices: int = 1
+    val_history: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 3))
+    )
+    starts: tuple[dict, ...] = ()
+    best_start: int = 0
+    fitted_frames: int = 0
 
     @property
     def values(self) -> dict[str, float]:
@@ -354,6 +372,13 @@ class _Recorder:
                 self.bar.update(1)
                 self.bar.set_postfix(loss=f"{float(x):.4g}", refresh=False)
 
+    def restore(self, values, times) -> None:
+        """Continue a resumed fit's log (its times continue from the last)."""
+        self.values = [float(v) for v in np.asarray(values)]
+        self.times = [float(t) for t in np.asarray(times)]
+        if self.times:
+            self.start = time.perf_counter() - self.times[-1]
+
     def close(self):
         if self.bar is not None:
             self.bar.close()
@@ -361,6 +386,142 @@ class _Recorder:
 
 def _predict(apply, params, inputs, key):
     return jax.vmap(apply, in_axes=(None, 0, None))(params, inputs, key)
+
+
+def _source(samples, what: str) -> Source:
+    """A `Source` of training/validation frames: streamed for a `FrameStream`,
+    stacked in memory otherwise (both checked the same way)."""
+    if isinstance(samples, FrameStream):
+        return Source(tuple(samples), stream=samples)
+    names, stacked = stack_samples(samples, what)
+    return Source(names, stacked=stacked)
+
+
+def _put(batch: Sample, devices) -> Sample:
+    """A batch on the device(s): sharded over the frame axis when several."""
+    sharded, replicated = _shard(jax.tree.map(jnp.asarray, batch), devices)
+    return sharded
+
+
+@dataclasses.dataclass
+class _Run:
+    """One start's solve, as the step loop and its checkpoint see it."""
+
+    z: Any
+    leaves: list  # the solver state's arrays
+    step: int = 0
+    done: bool = False
+    result: str = "max_steps_reached"
+    best_val: float = math.inf
+    best_z: Any = None
+    best_step: int = 0
+    bad: int = 0  # validation evaluations without improvement
+    val_history: list = dataclasses.field(default_factory=list)
+    scale: float = 1.0
+
+
+class _Checkpoint:
+    """A fit's progress in one `.npz` file, written atomically after each step.
+
+    It holds the fingerprint of the fit (effect, fields, solver, loss, frames,
+    start values, every option that changes the iterates), the finished
+    starts, and the running start's iterate, solver state, validation state
+    and loss history. `resume` continues a fit whose fingerprint matches;
+    any other existing file is refused (nothing is overwritten unasked).
+    """
+
+    def __init__(self, path, fingerprint: dict, resume: bool):
+        self.path = Path(path)
+        self.fingerprint = json.dumps(fingerprint, sort_keys=True)
+        self.saved: dict | None = None
+        if self.path.exists():
+            if not resume:
+                raise FileExistsError(
+                    f"checkpoint {self.path} exists: pass resume=True (ssfx fit "
+                    "--resume) to continue that fit, or remove it"
+                )
+            with np.load(self.path, allow_pickle=False) as f:
+                saved = {k: f[k] for k in f.files}
+            meta = json.loads(str(saved.pop("meta")))
+            if meta["fingerprint"] != self.fingerprint:
+                old, new = json.loads(meta["fingerprint"]), json.loads(self.fingerprint)
+                diff = sorted(k for k in new if old.get(k) != new.get(k))
+                raise ValueError(
+                    f"checkpoint {self.path} belongs to another fit (it differs "
+                    f"in {', '.join(diff)}): remove it or fit as it was started"
+                )
+            self.saved = {"meta": meta, **saved}
+        else:
+            from .._files import check_target
+
+            check_target(self.path, overwrite=False)
+
+    def save(self, finished: list[dict], run: _Run | None, recorder: _Recorder) -> None:
+        """Write the progress: the finished starts and the running one (None
+        between starts)."""
+        from .._files import atomic_write
+
+        arrays = {
+            "values": np.asarray(recorder.values, np.float64),
+            "times": np.asarray(recorder.times, np.float64),
+        }
+        meta = {"fingerprint": self.fingerprint, "finished": finished, "run": None}
+        if run is not None:
+            meta["run"] = {
+                "step": run.step,
+                "done": run.done,
+                "result": run.result,
+                "best_val": run.best_val,
+                "best_step": run.best_step,
+                "bad": run.bad,
+                "val_history": run.val_history,
+                "scale": run.scale,
+                "leaves": len(run.leaves),
+                "has_best": run.best_z is not None,
+            }
+            arrays["z"] = np.asarray(run.z)
+            arrays["best_z"] = np.asarray(run.z if run.best_z is None else run.best_z)
+            for i, leaf in enumerate(run.leaves):
+                arrays[f"s{i}"] = np.asarray(leaf)
+        arrays["meta"] = np.asarray(json.dumps(meta))
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        atomic_write(self.path, buf.getvalue(), overwrite=True)
+
+    def restore(self, recorder: _Recorder) -> tuple[list[dict], _Run | None]:
+        """The finished starts and the running start (None: none saved)."""
+        if self.saved is None:
+            return [], None
+        meta, saved = self.saved["meta"], self.saved
+        recorder.restore(saved["values"], saved["times"])
+        r = meta["run"]
+        if r is None:
+            return list(meta["finished"]), None
+        run = _Run(
+            z=jnp.asarray(saved["z"]),
+            leaves=[jnp.asarray(saved[f"s{i}"]) for i in range(r["leaves"])],
+            step=r["step"],
+            done=r["done"],
+            result=r["result"],
+            best_val=r["best_val"],
+            best_z=jnp.asarray(saved["best_z"]) if r["has_best"] else None,
+            best_step=r["best_step"],
+            bad=r["bad"],
+            val_history=[list(v) for v in r["val_history"]],
+            scale=r["scale"],
+        )
+        return list(meta["finished"]), run
+
+
+def _start_points(z0, starts: int, spread: float, seed: int) -> list:
+    """`z0` and `starts - 1` points around it in the unconstrained space (a
+    normal of scale `spread`: positive fields vary by factors e^(+-spread))."""
+    points = [z0]
+    key = jax.random.key(seed)
+    for k in range(1, starts):
+        noise = jax.random.normal(jax.random.fold_in(key, k), z0.shape, z0.dtype)
+        points.append(z0 + spread * noise)
+    return points
 
 
 def fit(
@@ -376,6 +537,16 @@ def fit(
     max_steps: int = 50,
     bounds: Mapping[str, Bounds] | None = None,
     batch_size: int | None = None,
+    subsample: int | None = None,
+    patience: int | None = None,
+    val_every: int = 1,
+    starts: int = 1,
+    start_spread: float = 0.5,
+    seed: int = 0,
+    chunk_size: int = 16,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    callback: Callable[[dict], Any] | None = None,
     devices: Sequence[jax.Device] | None = None,
     rtol: float = 1e-5,
     atol: float = 1e-8,
@@ -392,19 +563,44 @@ def fit(
     - `params0`: the start (default: the task's defaults). Fields not fitted
       keep its values.
     - `train`: the frames, `Sample`s (a sequence, or a name -> Sample mapping
-      whose names appear in the result). All of one size.
+      whose names appear in the result; a `FrameStream` is read from disk as
+      needed instead of held in memory). All of one size.
     - `fields`: the `Params` fields to fit (default: the task's `fit_fields`).
     - `loss`: `"mse"`, `"relmse"`, `"ssim"` or a loss object (`MSE`,
       `RelMSE(eps)`, `SSIM(tonemap)`); SSIM needs a minimiser or optax.
     - `solver`: `"lm"` (Levenberg-Marquardt, the default), `"gn"`, `"bfgs"`,
       `"adam"`, `"grid"`, or a solver object (see the module docstring).
-    - `heldout`: frames to report the error on (never fitted to).
+    - `heldout`: the validation frames (never fitted to; a `FrameStream` is
+      streamed): their loss is tracked after every `val_every` steps, stops
+      the fit with `patience`, and picks the best of several `starts`.
     - `key`: the effect's PRNG key, fixed for the whole fit (default
       `jax.random.key(0)`).
-    - `max_steps`: solver iterations (optax: steps).
+    - `max_steps`: solver iterations (optax: steps) per start.
     - `bounds`: per-field `(lo, hi)` overriding the intervals the `Params`
       fields declare.
-    - `batch_size`: frames per optax step (default: all).
+    - `batch_size`: frames per optax step, a fresh random minibatch each step
+      (default: all frames; a streamed full batch is summed `chunk_size`
+      frames at a time).
+    - `subsample`: the least-squares solvers, minimisers and the grid search
+      need every frame's residuals at once: fit on this many training frames
+      drawn at random (`seed`) instead of all of them. The reported training
+      losses are over every training frame.
+    - `patience`: early stopping: stop when the validation loss has not
+      improved for `patience` validation evaluations, and return the
+      parameters of the best validation loss (needs `heldout`).
+    - `val_every`: steps between validation evaluations.
+    - `starts`: independent fits from `params0` and `starts - 1` random points
+      around it (normal of scale `start_spread` in the unconstrained
+      coordinates, seeded by `seed`); the best on the validation loss wins (on
+      the training loss without `heldout`).
+    - `chunk_size`: frames per evaluation when streaming.
+    - `checkpoint`: a `.npz` file the fit's progress is written to (atomically)
+      after every step; with `resume=True` an interrupted fit continues from
+      it and ends where an uninterrupted one ends. An existing checkpoint is
+      never overwritten without `resume`. Not for the grid search.
+    - `callback`: called after every step with a dict (`start`, `step`,
+      `values`, `val_loss`); what it raises stops the fit (the checkpoint is
+      already written).
     - `devices`: devices to shard the frames over (default `jax.devices()`).
     - `rtol`, `atol`: convergence tolerances of named optimistix solvers.
     - `damping0`: initial Levenberg-Marquardt damping relative to the largest
@@ -413,56 +609,90 @@ def fit(
       `_residual_scale`). Least-squares solvers only.
     - `progress`: show a progress bar of objective evaluations.
     - `throw`: raise `FitError` when the solver fails (reaching `max_steps`
-      is not a failure: see `FitResult.converged`) or the fitted values are
-      not finite.
+      or stopping early is not a failure: see `FitResult.converged`) or the
+      fitted values are not finite.
 
     **Returns:** a `FitResult`.
 
     Every input error (unknown field, frames of different sizes, a
-    non-finite reference, a start outside the bounds) raises before any
-    optimisation starts.
+    non-finite reference, a start outside the bounds, a foreign checkpoint)
+    raises before any optimisation starts.
     """
     apply, params0, fields, effect_name = _resolve_effect(effect, params0, fields)
     domain = Domain.of(params0, fields, bounds)
     loss = get_loss(loss)
     solver = get_solver(solver, rtol=rtol, atol=atol)
-    if not (isinstance(max_steps, int) and max_steps >= 1):
-        raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
-    if isinstance(solver, optx.AbstractLeastSquaresSolver) and not loss.least_squares:
+    grid = isinstance(solver, GridSearch)
+    first_order = isinstance(solver, optax.GradientTransformation)
+    least_squares = isinstance(solver, optx.AbstractLeastSquaresSolver)
+    for name, value, low in (
+        ("max_steps", max_steps, 1),
+        ("val_every", val_every, 1),
+        ("starts", starts, 1),
+        ("chunk_size", chunk_size, 1),
+    ):
+        if not (isinstance(value, int) and value >= low):
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    if least_squares and not loss.least_squares:
         raise ValueError(
             f"loss {loss.name!r} is not a sum of squares: use a minimiser "
             "(solver='bfgs'), optax or the grid search"
         )
-    train_names, train_batch = stack_samples(train, "train")
-    n_train = len(train_names)
-    if heldout is not None and len(heldout):
-        heldout_names, heldout_batch = stack_samples(heldout, "heldout")
-    else:
-        heldout_names, heldout_batch = (), None
+    train_src = _source(train, "train")
+    n_train = train_src.n
+    val_src = (
+        _source(heldout, "heldout") if heldout is not None and len(heldout) else None
+    )
     if batch_size is not None:
-        if not isinstance(solver, optax.GradientTransformation):
+        if not first_order:
             raise ValueError("batch_size is for optax solvers only")
         if not (isinstance(batch_size, int) and 1 <= batch_size <= n_train):
             raise ValueError(
                 f"batch_size must be an int in [1, {n_train}] (the training "
                 f"frames), got {batch_size!r}"
             )
+    if subsample is not None:
+        if first_order:
+            raise ValueError(
+                "subsample is for the solvers that need every frame "
+                "at once; optax takes minibatches: use batch_size"
+            )
+        if not (isinstance(subsample, int) and 1 <= subsample <= n_train):
+            raise ValueError(
+                f"subsample must be an int in [1, {n_train}] (the training "
+                f"frames), got {subsample!r}"
+            )
+    if patience is not None:
+        if not (isinstance(patience, int) and patience >= 1):
+            raise ValueError(f"patience must be an int >= 1, got {patience!r}")
+        if val_src is None:
+            raise ValueError("patience (early stopping) needs heldout frames")
+    if grid and (starts > 1 or patience is not None or checkpoint is not None):
+        raise ValueError(
+            "the grid search takes no starts, patience or checkpoint (it "
+            "searches its ranges exhaustively)"
+        )
+    if not (math.isfinite(start_spread) and start_spread > 0):
+        raise ValueError(f"start_spread must be > 0, got {start_spread!r}")
     key = jax.random.key(0) if key is None else key
     z0 = domain.to_z(params0)
 
     # Trace once on the first frame, so effect errors surface before the solve.
-    first = jax.tree.map(lambda x: x[0], train_batch)
+    first = jax.tree.map(lambda x: x[0], train_src.take([0]))
     pred_shape = jax.eval_shape(apply, params0, first.inputs, key).shape
-    if pred_shape != first.target.shape:
+    if pred_shape != np.shape(first.target):
         raise ValueError(
             f"the effect returns shape {pred_shape} but the references have "
-            f"{first.target.shape}"
+            f"{np.shape(first.target)}"
         )
 
-    batch, replicated = _shard(train_batch, devices)
-    n_devices = 1 if replicated is None else len(replicated.mesh.devices.flat)
-    if replicated is not None:
-        z0 = jax.device_put(z0, replicated)
+    # The batch of the solvers that see every frame at once.
+    fitted_idx = np.arange(n_train)
+    if subsample is not None and subsample < n_train:
+        pick = jax.random.choice(
+            jax.random.key(seed), n_train, (subsample,), replace=False
+        )
+        fitted_idx = np.sort(np.asarray(pick))
 
     recorder = _Recorder(progress, f"fit {effect_name}")
 
@@ -483,43 +713,124 @@ def fit(
         record(value)
         return value
 
-    start = time.perf_counter()
-    steps, result, per_eval_frames = 0, "successful", n_train
+    def chunk_num(z, data: Sample):
+        """`(sum num, sum den)` of the loss over `data` (not recorded)."""
+        params = domain.to_params(z, params0)
+        pred = _predict(apply, params, data.inputs, key)
+        num, den = loss.parts(pred, data.target, data.weight)
+        return jnp.sum(num), jnp.sum(den)
+
+    @eqx.filter_jit
+    def parts(params, data: Sample):
+        pred = _predict(apply, params, data.inputs, key)
+        return loss.parts(pred, data.target, data.weight)
+
+    def frame_parts(params, src: Source):
+        nums, dens = [], []
+        for data in src.chunks(chunk_size if src.streamed else None):
+            num, den = parts(params, _put(data, devices))
+            nums.append(np.asarray(num, np.float64)[: len(data.weight)])
+            dens.append(np.asarray(den, np.float64)[: len(data.weight)])
+        return np.concatenate(nums), np.concatenate(dens)
+
+    def source_loss(params, src: Source) -> float:
+        num, den = frame_parts(params, src)
+        return float(loss.from_parts(num.sum(), den.sum()))
+
+    def val_loss(z) -> float:
+        return source_loss(domain.to_params(z, params0), val_src)
+
+    fingerprint = {
+        "effect": effect_name,
+        "fields": list(domain.fields),
+        "z0": np.asarray(z0, np.float64).tolist(),
+        "fixed": {k: np.asarray(v).tolist() for k, v in _fixed(params0, domain)},
+        "loss": repr(loss),
+        "solver": _solver_name(solver),
+        "tolerances": [getattr(solver, "rtol", None), getattr(solver, "atol", None)],
+        "max_steps": max_steps,
+        "batch_size": batch_size,
+        "subsample": subsample,
+        "patience": patience,
+        "val_every": val_every,
+        "starts": starts,
+        "start_spread": start_spread,
+        "seed": seed,
+        "damping0": damping0,
+        "train": list(train_src.names),
+        "heldout": [] if val_src is None else list(val_src.names),
+        "key": np.asarray(jax.random.key_data(key)).tolist(),
+    }
+    ckpt = _Checkpoint(checkpoint, fingerprint, resume) if checkpoint else None
+
+    start_time = time.perf_counter()
+    per_eval_frames = (batch_size or n_train) if first_order else len(fitted_idx)
+    finished, resumed = ckpt.restore(recorder) if ckpt else ([], None)
     try:
-        if isinstance(solver, optx.AbstractLeastSquaresSolver):
-            scale = _residual_scale(residuals, z0, batch, damping0)
-            sol = optx.least_squares(
-                lambda z, data: residuals(z, data, scale),
-                solver,
-                z0,
-                args=batch,
-                max_steps=max_steps,
-                throw=False,
-            )
-            z, steps, result = sol.value, int(sol.stats["num_steps"]), _result(sol)
-        elif isinstance(solver, optx.AbstractMinimiser):
-            sol = optx.minimise(
-                objective, solver, z0, args=batch, max_steps=max_steps, throw=False
-            )
-            z, steps, result = sol.value, int(sol.stats["num_steps"]), _result(sol)
-        elif isinstance(solver, optax.GradientTransformation):
-            z, steps = _optax_solve(
-                objective, solver, z0, batch, n_train, max_steps, batch_size, key
-            )
-            per_eval_frames = batch_size or n_train
-            result = "max_steps_reached"
-        else:
+        if grid:
+            batch = _put(train_src.take(fitted_idx), devices)
             z = _grid_solve(objective, solver, domain, params0, z0, batch)
             steps = solver.passes * len(domain.fields)
-        z = jax.block_until_ready(z)
+            finished = [_start_summary(z, steps, "successful", math.inf, 0, [])]
+        else:
+            points = _start_points(z0, starts, start_spread, seed)
+            fixed_batch = None
+            if not first_order:
+                fixed_batch = _put(train_src.take(fitted_idx), devices)
+            for k in range(len(finished), starts):
+                run, resumed = resumed, None
+                summary = _solve_start(
+                    k,
+                    points[k],
+                    run,
+                    solver=solver,
+                    least_squares=least_squares,
+                    first_order=first_order,
+                    residuals=residuals,
+                    objective=objective,
+                    fixed_batch=fixed_batch,
+                    train_src=train_src,
+                    devices=devices,
+                    chunk_num=chunk_num,
+                    train_loss=lambda z: source_loss(
+                        domain.to_params(z, params0), train_src
+                    ),
+                    domain=domain,
+                    params0=params0,
+                    loss=loss,
+                    batch_size=batch_size,
+                    chunk_size=chunk_size,
+                    max_steps=max_steps,
+                    key=key,
+                    damping0=damping0,
+                    val_loss=val_loss if val_src is not None else None,
+                    patience=patience,
+                    val_every=val_every,
+                    recorder=recorder,
+                    ckpt=ckpt,
+                    finished=finished,
+                    callback=callback,
+                )
+                finished.append(summary)
+                if ckpt is not None:
+                    ckpt.save(finished, None, recorder)
     finally:
         recorder.close()
-    seconds = time.perf_counter() - start
+    seconds = time.perf_counter() - start_time
 
-    z = jnp.asarray(jax.device_get(z))
+    # The winner: best validation loss, else best training loss of the start.
+    def rank(s):
+        v = s["val_loss"] if val_src is not None else s["train_loss"]
+        return v if math.isfinite(v) else math.inf
+
+    best = min(range(len(finished)), key=lambda i: rank(finished[i]))
+    win = finished[best]
+    z = jnp.asarray(np.asarray(win["z"]), z0.dtype)
+    steps, result = int(win["steps"]), str(win["result"])
     params = domain.to_params(z, params0)
     finite = all(np.isfinite(v) for v in domain.as_dict(params).values())
-    failed = result not in ("successful", "max_steps_reached") or not finite
+    ok = ("successful", "max_steps_reached", "early_stopped")
+    failed = result not in ok or not finite
     if failed and throw:
         raise FitError(
             f"fitting {effect_name} with {_solver_name(solver)} failed: "
@@ -539,22 +850,16 @@ def fit(
         else np.zeros((0, 3))
     )
 
-    @eqx.filter_jit
-    def score(params, data: Sample):
-        pred = _predict(apply, params, data.inputs, key)
-        return loss(pred, data.target, data.weight), loss.per_frame(
-            pred, data.target, data.weight
-        )
+    def scores(p, src):
+        num, den = frame_parts(p, src)
+        per = np.asarray(loss.from_parts(num, den), np.float64)
+        return float(loss.from_parts(num.sum(), den.sum())), per
 
-    def scores(params, data):
-        total, frames = score(params, data)
-        return float(total), np.asarray(frames, np.float64)
-
-    total0, train_loss0 = scores(params0, train_batch)
-    total1, train_loss1 = scores(params, train_batch)
-    if heldout_batch is not None:
-        held0 = scores(params0, heldout_batch)[1]
-        held1 = scores(params, heldout_batch)[1]
+    total0, train_loss0 = scores(params0, train_src)
+    total1, train_loss1 = scores(params, train_src)
+    if val_src is not None:
+        held0 = scores(params0, val_src)[1]
+        held1 = scores(params, val_src)[1]
     else:
         held0 = held1 = np.zeros(0)
     return FitResult(
@@ -572,14 +877,299 @@ def fit(
         seconds=seconds,
         result=result,
         converged=result == "successful" and finite,
-        train_names=train_names,
+        train_names=train_src.names,
         train_loss0=train_loss0,
         train_loss=train_loss1,
-        heldout_names=heldout_names,
+        heldout_names=() if val_src is None else val_src.names,
         heldout_loss0=held0,
         heldout_loss=held1,
-        devices=n_devices,
+        devices=_device_count(devices),
+        val_history=np.asarray(win["val_history"], np.float64).reshape(-1, 3),
+        starts=tuple(
+            {
+                "values0": _values(domain, points_k, params0),
+                **{k: v for k, v in s.items() if k not in ("z", "val_history")},
+                "values": _values(
+                    domain, jnp.asarray(np.asarray(s["z"]), z0.dtype), params0
+                ),
+            }
+            for s, points_k in zip(
+                finished,
+                [z0] if grid else _start_points(z0, starts, start_spread, seed),
+                strict=True,
+            )
+        ),
+        best_start=best,
+        fitted_frames=len(fitted_idx),
     )
+
+
+def _device_count(devices) -> int:
+    devices = jax.devices() if devices is None else list(devices)
+    return max(1, len(devices))
+
+
+def _fixed(params0, domain: Domain):
+    """The values of the fields that are not fitted (part of a fit's identity)."""
+    from ._domain import param_fields
+
+    for f in param_fields(params0):
+        if f not in domain.fields:
+            yield f, getattr(params0, f)
+
+
+def _values(domain: Domain, z, params0) -> dict[str, float]:
+    return domain.as_dict(domain.to_params(z, params0))
+
+
+def _start_summary(z, steps, result, val, best_step, val_history, train=math.inf):
+    return {
+        "z": np.asarray(z, np.float64).tolist(),
+        "steps": int(steps),
+        "result": result,
+        "val_loss": float(val),
+        "train_loss": float(train),
+        "best_step": int(best_step),
+        "val_history": val_history,
+    }
+
+
+def _solve_start(
+    k,
+    z_start,
+    run,
+    *,
+    solver,
+    least_squares,
+    first_order,
+    residuals,
+    objective,
+    fixed_batch,
+    train_src,
+    devices,
+    chunk_num,
+    train_loss,
+    domain,
+    params0,
+    loss,
+    batch_size,
+    chunk_size,
+    max_steps,
+    key,
+    damping0,
+    val_loss,
+    patience,
+    val_every,
+    recorder,
+    ckpt,
+    finished,
+    callback,
+) -> dict:
+    """One start: the step loop with validation, early stopping, checkpoints."""
+    if first_order:
+        stepper = _OptaxStepper(
+            solver,
+            objective,
+            chunk_num,
+            loss,
+            train_src,
+            devices,
+            batch_size,
+            chunk_size,
+            key,
+            recorder,
+        )
+    else:
+        if run is not None:
+            scale = run.scale
+        elif least_squares:
+            scale = _residual_scale(residuals, z_start, fixed_batch, damping0)
+        else:
+            scale = 1.0
+        if least_squares:
+            fn = lambda z, data: (residuals(z, data, scale), None)  # noqa: E731
+        else:
+            fn = lambda z, data: (objective(z, data), None)  # noqa: E731
+        stepper = _OptimistixStepper(solver, fn, z_start, fixed_batch)
+    if run is None:
+        run = _Run(z=z_start, leaves=stepper.init(z_start))
+        if least_squares:
+            run.scale = scale
+    while not run.done and run.step < max_steps:
+        run.z, run.leaves, run.done, result = stepper.step(run.step, run.z, run.leaves)
+        run.step += 1
+        if result != "successful":
+            run.done, run.result = True, result
+        elif run.done:
+            run.result = "successful"
+        val = None
+        if val_loss is not None and (
+            run.step % val_every == 0 or run.done or run.step == max_steps
+        ):
+            val = val_loss(run.z)
+            run.val_history.append([run.step, len(recorder.values), val])
+            if val < run.best_val:
+                run.best_val, run.best_z, run.best_step, run.bad = (
+                    val,
+                    run.z,
+                    run.step,
+                    0,
+                )
+            else:
+                run.bad += 1
+                if patience is not None and run.bad >= patience and not run.done:
+                    run.done, run.result = True, "early_stopped"
+        if ckpt is not None:
+            ckpt.save(finished, run, recorder)
+        if callback is not None:
+            callback(
+                {
+                    "start": k,
+                    "step": run.step,
+                    "values": _values(domain, run.z, params0),
+                    "val_loss": val,
+                }
+            )
+    if run.step >= max_steps and not run.done:
+        run.result = "max_steps_reached"
+    z = run.z
+    if patience is not None and run.best_z is not None:
+        z = run.best_z  # early stopping returns the best validation iterate
+    val = math.inf
+    if val_loss is not None:
+        val = run.best_val if patience is not None else val_loss(z)
+    return _start_summary(
+        z,
+        run.step,
+        run.result,
+        val,
+        run.best_step,
+        run.val_history,
+        train=train_loss(z),
+    )
+
+
+class _OptimistixStepper:
+    """optimistix's solver driven one step at a time (its own init, step and
+    terminate, as `optx.least_squares`/`optx.minimise` run them in their
+    loop), so that a fit can validate, stop and checkpoint between steps.
+
+    Only the state's arrays cross the jit boundary: the static part (the
+    linearised function's jaxpr) is rebuilt from `init` inside each trace, as
+    optimistix's own loop keeps it, so each function compiles once.
+    """
+
+    def __init__(self, solver, fn, z0, batch):
+        self.solver, self.fn, self.batch = solver, fn, batch
+        f_struct, aux_struct = jax.eval_shape(fn, z0, batch)
+        self.structs = (f_struct, aux_struct)
+        options, tags = {}, frozenset()
+
+        def template(z, data):
+            return solver.init(fn, z, data, options, f_struct, aux_struct, tags)
+
+        def split(state):
+            dynamic = eqx.filter(state, eqx.is_array)
+            static = eqx.filter(state, eqx.is_array, inverse=True)
+            return dynamic, static
+
+        @eqx.filter_jit
+        def init(z, data):
+            return jax.tree.leaves(split(template(z, data))[0])
+
+        @eqx.filter_jit
+        def step(z, leaves, data):
+            dynamic, static = split(template(z, data))
+            dynamic = jax.tree.unflatten(jax.tree.structure(dynamic), leaves)
+            state = eqx.combine(dynamic, static)
+            new_z, state, _ = solver.step(fn, z, data, options, state, tags)
+            done, result = solver.terminate(fn, z, data, options, state, tags)
+            result = optx.RESULTS.where(
+                jnp.all(jnp.isfinite(z)), result, optx.RESULTS.nonfinite
+            )
+            return new_z, jax.tree.leaves(split(state)[0]), done, result
+
+        @eqx.filter_jit
+        def value(z, data):
+            return fn(z, data)[0]
+
+        self._init, self._step, self._value = init, step, value
+
+    def init(self, z):
+        return self._init(z, self.batch)
+
+    def step(self, i, z, leaves):
+        z, leaves, done, result = self._step(z, leaves, self.batch)
+        return z, leaves, bool(done), _result_name(result)
+
+
+class _OptaxStepper:
+    """First-order steps: a fresh random minibatch of frames per step (the
+    same frames whether they are in memory or streamed), or the full batch
+    (summed chunk by chunk when streamed)."""
+
+    def __init__(
+        self,
+        opt,
+        objective,
+        chunk_num,
+        loss,
+        src,
+        devices,
+        batch_size,
+        chunk_size,
+        key,
+        recorder,
+    ):
+        self.opt, self.loss, self.src, self.devices = opt, loss, src, devices
+        self.batch_size, self.chunk_size = batch_size, chunk_size
+        self.recorder = recorder
+        self.batch_key = jax.random.fold_in(key, 0x5F17)
+        self.treedef = None
+        self._grad = eqx.filter_jit(jax.value_and_grad(objective))
+        self._chunk_grad = eqx.filter_jit(jax.value_and_grad(chunk_num, has_aux=True))
+
+        @eqx.filter_jit
+        def update(z, state, g):
+            updates, state = opt.update(g, state, z)
+            return optax.apply_updates(z, updates), state
+
+        self._update = update
+
+    def init(self, z):
+        leaves, self.treedef = jax.tree.flatten(self.opt.init(z))
+        return leaves
+
+    def step(self, i, z, leaves):
+        n, bs = self.src.n, self.batch_size
+        if bs is not None and bs < n:
+            idx = jax.random.choice(
+                jax.random.fold_in(self.batch_key, i), n, (bs,), replace=False
+            )
+            _, g = self._grad(z, _put(self.src.take(np.asarray(idx)), self.devices))
+        elif not self.src.streamed:
+            _, g = self._grad(z, _put(self.src.stacked, self.devices))
+        else:
+            g = self._chunked_grad(z)
+        if self.treedef is None:
+            self.treedef = jax.tree.structure(self.opt.init(z))
+        state = jax.tree.unflatten(self.treedef, leaves)
+        z, state = self._update(z, state, g)
+        return z, jax.tree.leaves(state), False, "successful"
+
+    def _chunked_grad(self, z):
+        """The full-batch gradient of a streamed source, chunk by chunk: the
+        loss is `from_parts(sum num, sum den)` and `den` does not depend on
+        the parameters, so it is `dL/dnum` times the sum of the chunks'
+        `d num / dz`."""
+        num = den = 0.0
+        grad = jnp.zeros_like(z)
+        for data in self.src.chunks(self.chunk_size):
+            (n, d), g = self._chunk_grad(z, _put(data, self.devices))
+            num, den, grad = num + float(n), den + float(d), grad + g
+        self.recorder(self.loss.from_parts(num, den))
+        scale = jax.grad(lambda x: self.loss.from_parts(x, den))(jnp.float32(num))
+        return grad * scale
 
 
 def _residual_scale(residuals, z0, batch, damping0: float):
@@ -603,35 +1193,12 @@ def _residual_scale(residuals, z0, batch, damping0: float):
     return 1.0 / math.sqrt(damping0 * peak)
 
 
-def _result(sol) -> str:
-    """The optimistix outcome by name (`"successful"`, `"max_steps_reached"`, ...)."""
+def _result_name(result) -> str:
+    """An optimistix `RESULTS` value by name (`"successful"`, ...)."""
     for name in optx.RESULTS._name_to_item:
-        if bool(sol.result == getattr(optx.RESULTS, name)):
+        if bool(result == getattr(optx.RESULTS, name)):
             return "max_steps_reached" if "max_steps" in name else name
     return "unknown"
-
-
-def _optax_solve(objective, opt, z0, batch, n_train, max_steps, batch_size, key):
-    """First-order steps on the loss, on minibatches of frames if asked."""
-    grad_fn = jax.value_and_grad(objective)
-
-    @eqx.filter_jit
-    def step(z, state, subkey):
-        if batch_size is None or batch_size == n_train:
-            data = batch
-        else:
-            idx = jax.random.choice(subkey, n_train, (batch_size,), replace=False)
-            data = jax.tree.map(lambda x: x[idx], batch)
-        _, g = grad_fn(z, data)
-        updates, state = opt.update(g, state, z)
-        return optax.apply_updates(z, updates), state
-
-    state = opt.init(z0)
-    z = z0
-    batch_key = jax.random.fold_in(key, 0x5F17)
-    for i in range(max_steps):
-        z, state = step(z, state, jax.random.fold_in(batch_key, i))
-    return z, max_steps
 
 
 def _grid_ranges(solver: GridSearch, domain: Domain, params0) -> list[list[float]]:

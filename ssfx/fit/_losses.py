@@ -46,11 +46,20 @@ class MSE:
     def __call__(self, pred: Array, ref: Array, weight: Array) -> Array:
         return jnp.sum(self.residuals(pred, ref, weight) ** 2)
 
-    def per_frame(self, pred: Array, ref: Array, weight: Array) -> Array:
+    def parts(self, pred: Array, ref: Array, weight: Array) -> tuple[Array, Array]:
+        """Per frame `(sum w (p - r)^2, sum w x channels)`: the loss of any set
+        of frames is `from_parts` of their sums (streamed, chunked losses)."""
         w = _expand(weight, pred)
         axes = tuple(range(1, pred.ndim))
         sq = jnp.sum(w * (pred - ref) ** 2, axis=axes)
-        return safe_div(sq, weight.sum(axis=(1, 2)) * _channels(pred))
+        return sq, weight.sum(axis=(1, 2)) * _channels(pred)
+
+    def from_parts(self, num, den):
+        """The loss of frames whose `parts` sum to `num`, `den`."""
+        return safe_div(jnp.asarray(num), jnp.asarray(den))
+
+    def per_frame(self, pred: Array, ref: Array, weight: Array) -> Array:
+        return safe_div(*self.parts(pred, ref, weight))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,11 +82,19 @@ class RelMSE:
     def __call__(self, pred: Array, ref: Array, weight: Array) -> Array:
         return jnp.sum(self.residuals(pred, ref, weight) ** 2)
 
-    def per_frame(self, pred: Array, ref: Array, weight: Array) -> Array:
+    def parts(self, pred: Array, ref: Array, weight: Array) -> tuple[Array, Array]:
+        """Per frame `(sum w (p - r)^2 / (r^2 + eps), sum w x channels)`."""
         w = _expand(weight, pred)
         axes = tuple(range(1, pred.ndim))
         sq = jnp.sum(w * (pred - ref) ** 2 / (ref**2 + self.eps), axis=axes)
-        return safe_div(sq, weight.sum(axis=(1, 2)) * _channels(pred))
+        return sq, weight.sum(axis=(1, 2)) * _channels(pred)
+
+    def from_parts(self, num, den):
+        """The loss of frames whose `parts` sum to `num`, `den`."""
+        return safe_div(jnp.asarray(num), jnp.asarray(den))
+
+    def per_frame(self, pred: Array, ref: Array, weight: Array) -> Array:
+        return safe_div(*self.parts(pred, ref, weight))
 
 
 # -- SSIM -------------------------------------------------------------------------
@@ -181,9 +198,16 @@ class SSIM:
         total = jnp.sum(wc * s)
         return total, wc.sum() * p.shape[-1]
 
+    def parts(self, pred: Array, ref: Array, weight: Array) -> tuple[Array, Array]:
+        """Per frame `(sum of weighted SSIM, sum of weights)`."""
+        return jax.vmap(self._frame)(pred, ref, weight)
+
+    def from_parts(self, num, den):
+        """The loss of frames whose `parts` sum to `num`, `den`."""
+        return 1.0 - safe_div(jnp.asarray(num), jnp.asarray(den))
+
     def per_frame(self, pred: Array, ref: Array, weight: Array) -> Array:
-        num, den = jax.vmap(self._frame)(pred, ref, weight)
-        return 1.0 - safe_div(num, den)
+        return self.from_parts(*self.parts(pred, ref, weight))
 
     def __call__(self, pred: Array, ref: Array, weight: Array) -> Array:
         num, den = jax.vmap(self._frame)(pred, ref, weight)
