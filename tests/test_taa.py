@@ -1,4 +1,5 @@
-"""TAA: convergence, reprojection, disocclusion, gradients through a scan."""
+"""TAA: convergence, reprojection, disocclusion, gradients through a scan; the
+neighbourhood boxes; the sequence objective (`taa_seq`)."""
 
 import equinox as eqx
 import jax
@@ -13,14 +14,21 @@ from ssfx.aa import (
     TAAFrame,
     TAAParams,
     flicker,
+    flicker_map,
+    rgb_to_ycocg,
     static_mask,
     taa_init,
+    taa_seq_loss,
+    taa_seq_sample,
+    taa_seq_scores,
+    taa_seq_task,
     taa_sequence,
     taa_update,
 )
+from ssfx.aa._task import TAA_SEQ_SMOOTHING, _unpack, taa_seq_run
 
 from ._ao_scenes import to_float64
-from .helpers import raises_named, tilted_camera
+from .helpers import check_directional_derivative, raises_named, tilted_camera
 from .test_mlaa import halfplane
 
 H, W = 16, 24
@@ -389,3 +397,241 @@ def test_bad_input_is_named():
         taa_sequence(f0, TAAParams())
     with raises_named("resample"):
         TAAConfig(resample="bicubic")
+
+
+# -- the neighbourhood boxes ----------------------------------------------------------
+
+
+def _taps(img):
+    """`(9, h, w, c)`: the edge-clamped 3x3 neighbourhood of every pixel."""
+    h, w = img.shape[:2]
+    p = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    return np.stack(
+        [p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy in (-1, 0, 1)
+         for dx in (-1, 0, 1)]
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("box", ["minmax", "variance"])
+def test_clamp_puts_the_history_in_the_neighbourhood_box(box):
+    """Static camera, no rejection: the kept history is the previous output
+    clamped per YCoCg component to the current 3x3 box: [min, max] (Karis) or
+    mean +- gamma sigma (Salvi), computed here in numpy."""
+    rng = np.random.default_rng(11)
+    c0 = rng.uniform(0.0, 1.0, (H, W, 3)).astype(np.float32)
+    c1 = rng.uniform(0.2, 0.6, (H, W, 3)).astype(np.float32)
+    frames = stack([flat_frame(c0), flat_frame(c1)])
+    # No rejection (its logistic steps keep 98% of the history at a perfect
+    # match); bilinear taps at the pixel centres read the history exactly.
+    config = TAAConfig(box=box, clip="clamp", resample="bilinear", reject=False)
+    alpha, gamma = 1e-6, 0.7
+    out = np.asarray(
+        _sequence(frames, TAAParams(alpha=alpha, gamma=gamma), config)[1], np.float64
+    )
+    taps = _taps(np.asarray(rgb_to_ycocg(c1), np.float64))
+    if box == "minmax":
+        lo, hi = taps.min(0), taps.max(0)
+    else:
+        mean = taps.mean(0)
+        sigma = np.sqrt(np.maximum((taps**2).mean(0) - mean**2, 0.0))
+        lo, hi = mean - gamma * sigma, mean + gamma * sigma
+    history = np.clip(np.asarray(rgb_to_ycocg(c0), np.float64), lo, hi)
+    expected = alpha * np.asarray(rgb_to_ycocg(c1)) + (1 - alpha) * history
+    np.testing.assert_allclose(np.asarray(rgb_to_ycocg(out)), expected, atol=2e-5)
+    clamped = np.abs(history - np.asarray(rgb_to_ycocg(c0))).max()
+    assert clamped > 0.1, "the box must bind somewhere for this test to mean much"
+    other = np.asarray(_sequence(frames, TAAParams(alpha=alpha, gamma=2.5), config)[1])
+    if box == "minmax":  # no width: gamma changes nothing
+        np.testing.assert_array_equal(other, out.astype(np.float32))
+    else:
+        assert np.abs(other - out).max() > 0.01
+
+
+# -- TAA over whole sequences (`taa_seq`) ---------------------------------------------
+
+
+def seq_case(n=4, h=8, w=10):
+    """`gradient_sequence` frames and references whose left half is still and
+    right half brightens every frame (so both kinds of pixel are there)."""
+    frames = gradient_sequence(n, h, w)
+    truth = halfplane(h, w, 0.4, 2.1, k=16).astype(np.float64)
+    refs = np.repeat(truth[None], n, axis=0)
+    refs[:, :, w // 2 :] += 0.08 * np.arange(n)[:, None, None, None]
+    return frames, refs
+
+
+def test_flicker_map_is_the_flicker_per_pixel_and_smoothing_is_bounded():
+    frames, _ = jittered_sequence(4)
+    c = frames.color
+    change = np.asarray(flicker_map(c))
+    assert change.shape == (3, H, W)
+    np.testing.assert_allclose(float(flicker(c)), change.mean(), rtol=1e-6)
+    s = 0.01
+    smooth = np.asarray(flicker_map(c, smoothing=s))
+    assert np.all(smooth <= change + 1e-7) and np.all(smooth >= change - s - 1e-7)
+    # At a still pixel (no change) the smoothed term has a zero gradient.
+    still = jnp.broadcast_to(c[:1], c.shape)
+    g = jax.grad(lambda x: flicker(x, smoothing=s))(still)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.abs(g).max()) == 0.0
+    for bad in (-1.0, float("nan"), True, "0.1"):
+        with raises_named("smoothing"):
+            flicker_map(c, smoothing=bad)
+
+
+def test_the_sequence_loss_is_the_error_after_the_warmup_plus_weighted_flicker():
+    frames, refs = seq_case()
+    params, warmup, weight = TAAParams(alpha=0.3, gamma=0.8), 1, 0.7
+    mask = np.asarray(static_mask(refs))
+    assert 0 < mask.mean() < 1, "the case needs still and changing pixels"
+    out = np.asarray(taa_sequence(frames, params)[0], np.float64)
+    mse = np.mean((out[warmup:] - refs[warmup:]) ** 2)
+    smooth = float(
+        flicker(out[warmup:], mask=mask[warmup:], smoothing=TAA_SEQ_SMOOTHING)
+    )
+    exact = float(flicker(out[warmup:], mask=mask[warmup:]))
+    assert exact - TAA_SEQ_SMOOTHING <= smooth <= exact
+    loss = jax.jit(taa_seq_loss, static_argnames=("warmup", "flicker_weight"))
+    got = float(loss(params, frames, refs, warmup=warmup, flicker_weight=weight))
+    np.testing.assert_allclose(got, mse + weight * smooth, rtol=1e-5)
+    scores = taa_seq_scores(params, frames, refs, warmup=warmup)
+    np.testing.assert_allclose(float(scores["flicker"]), exact, rtol=1e-5)
+    # The warm-up frames' references count for nothing.
+    moved = refs.copy()
+    moved[:warmup] += 0.5
+    again = float(loss(params, frames, moved, warmup=warmup, flicker_weight=weight))
+    np.testing.assert_allclose(again, got, rtol=1e-6)
+
+
+def test_the_packed_sample_makes_the_engine_mse_the_sequence_loss():
+    """What `ssfx.fit` minimises on `taa_seq` Samples (a weighted MSE of the
+    packed prediction) is the mean sequence loss over 1 + 3 flicker_weight."""
+    from ssfx.fit import MSE
+
+    frames, refs = seq_case()
+    other_refs = refs[:, ::-1] * 0.9  # a second sequence: other references
+    params, warmup, weight = TAAParams(alpha=0.25, gamma=1.3), 1, 0.4
+    config = TAAConfig()
+    samples = [
+        taa_seq_sample(frames, r, warmup=warmup, flicker_weight=weight)
+        for r in (refs, other_refs)
+    ]
+    n, h, w = refs.shape[:3]
+    for sample in samples:
+        assert sample.target.shape == ((2 * n - 1) * h, w, 3)
+        np.testing.assert_allclose(float(sample.weight.sum()), 1 / 3 + weight, 1e-5)
+    run = jax.jit(lambda p, f: taa_seq_run(p, f, config, None)[0])
+    pred = run(params, frames)
+    outputs, values = _unpack(pred, n)
+    np.testing.assert_array_equal(outputs, taa_sequence(frames, params)[0])
+    # (jit and eager luma differ by ~1e-7: a change of 1e-4 keeps 3 digits)
+    np.testing.assert_allclose(
+        values**2, flicker_map(outputs, smoothing=TAA_SEQ_SMOOTHING), atol=1e-6
+    )
+    engine = MSE()(
+        jnp.stack([pred, pred]),
+        jnp.stack([s.target for s in samples]),
+        jnp.stack([s.weight for s in samples]),
+    )
+    losses = [
+        taa_seq_loss(params, frames, r, warmup=warmup, flicker_weight=weight)
+        for r in (refs, other_refs)
+    ]
+    np.testing.assert_allclose(
+        float(engine), float(np.mean(losses)) / (1 + 3 * weight), rtol=1e-4
+    )
+
+
+def test_sequence_loss_gradients_match_finite_differences_float64():
+    with jax.enable_x64(True):
+        frames, refs = seq_case()
+        frames = to_float64(frames)
+        params = to_float64(TAAParams(alpha=0.3, gamma=0.8))
+
+        @jax.jit
+        def loss(p):
+            return taa_seq_loss(p, frames, refs, warmup=1, flicker_weight=0.5)
+
+        grad_fn = jax.jit(jax.grad(loss))
+        grad = grad_fn(params)
+        for name in ("alpha", "gamma"):
+            v = getattr(params, name)
+
+            def at(t, name=name, v=v):
+                return eqx.tree_at(lambda p: getattr(p, name), params, v + t)
+
+            fd = check_directional_derivative(
+                lambda t, at=at: loss(at(t)),
+                lambda t, at=at, name=name: getattr(grad_fn(at(t)), name),
+                rtol=1e-5,
+                what=name,
+            )
+            assert abs(fd) > 1e-6, f"{name} does not move the loss"
+            assert abs(float(getattr(grad, name)) - fd) <= 1e-9 + 1e-5 * abs(fd)
+
+
+def test_sequence_loss_and_packed_prediction_are_finite_on_hostile_input():
+    h, w, n = 7, 9, 3
+    rng = np.random.default_rng(4)
+    color = rng.uniform(0, 1e4, (n, h, w, 3)).astype(np.float32)
+    color[:, ::2] = 0.0  # still rows: zero luma change (the square root's edge)
+    z = rng.uniform(0.5, 1e4, (n, h, w)).astype(np.float32)
+    normal = rng.standard_normal((n, h, w, 3)).astype(np.float32)
+    normal[:, 1::2] = 0.0
+    frames = TAAFrame(
+        color=color, motion=rng.uniform(-50, 50, (n, h, w, 2)).astype(np.float32),
+        view_z=z, prev_view_z=z[::-1], normal=normal,
+        sky=(rng.uniform(size=(n, h, w)) < 0.3).astype(np.float32),
+    )  # fmt: skip
+    refs = np.where(rng.uniform(size=(n, h, w, 3)) < 0.5, 0.0, 1e4).astype(np.float32)
+    refs[:, :, :3] = 0.2  # some still pixels
+
+    def both(p, c):
+        f = eqx.tree_at(lambda f: f.color, frames, c)
+        loss = taa_seq_loss(p, f, refs, warmup=1, flicker_weight=2.0)
+        u = jnp.linspace(-1.0, 1.0, (2 * n - 1) * h * w * 3).reshape(-1, w, 3)
+        return loss + jnp.sum(u * taa_seq_run(p, f, TAAConfig(), None)[0])
+
+    value, grads = jax.jit(jax.value_and_grad(both, argnums=(0, 1)))(
+        TAAParams(), frames.color
+    )
+    assert bool(jnp.isfinite(value))
+    for leaf in jax.tree.leaves(grads):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+def test_sequence_objective_bad_input_is_named():
+    frames, refs = seq_case()
+    p = TAAParams()
+    with raises_named("warmup"):
+        taa_seq_loss(p, frames, refs, warmup=3)  # 1 scored frame: no pair
+    with raises_named("warmup"):
+        taa_seq_task(warmup=-1)
+    with raises_named("flicker_weight"):
+        taa_seq_loss(p, frames, refs, flicker_weight=-0.1)
+    with raises_named("flicker_weight"):
+        taa_seq_task(flicker_weight=float("inf"))
+    with raises_named("references"):
+        taa_seq_sample(frames, refs[:-1])
+    with raises_named("config"):
+        taa_seq_task(config="variance")
+    assert taa_seq_task(config=TAAConfig(box="minmax")).fit_fields == ("alpha",)
+    assert taa_seq_task().fit_fields == ("alpha", "gamma")
+
+
+def test_sequence_samples_of_committed_frames():
+    from pathlib import Path
+
+    from ssfx.frames import read_frame
+
+    folder = Path(__file__).parent / "references" / "aa_camera_path"
+    task = taa_seq_task(warmup=2, flicker_weight=0.5)
+    assert task.samples(read_frame(folder / "frame_0006")) == {}
+    (sample,) = task.samples(read_frame(folder / "frame_0007")).values()
+    n, h, w = 8, 24, 32
+    assert sample.inputs.color.shape == (n, h, w, 3)
+    assert sample.target.shape == ((2 * n - 1) * h, w, 3)
+    weight = np.asarray(sample.weight).reshape(2 * n - 1, h, w)
+    assert np.all(weight[:2] == 0) and np.all(weight[2:n] > 0)  # warm-up, scored
+    assert np.all(weight[n : n + 2] == 0)  # pairs touching the warm-up
+    np.testing.assert_allclose(weight[n:].sum(), 0.5, rtol=1e-5)
+    np.testing.assert_allclose(weight.sum(), 1 / 3 + 0.5, rtol=1e-5)

@@ -2,6 +2,8 @@
 
 Both effects take linear RGB `(h, w, 3)` images of point samples (one shading
 sample per pixel, as a deferred renderer makes them) and are deterministic.
+`taa_seq_task` is TAA's objective over whole sequences (error after a warm-up
+plus a weighted flicker term), for `ssfx.fit.fit`.
 """
 
 from ._color import (
@@ -9,7 +11,11 @@ from ._color import (
     rgb_to_ycocg as rgb_to_ycocg,
     ycocg_to_rgb as ycocg_to_rgb,
 )
-from ._metrics import flicker as flicker, static_mask as static_mask
+from ._metrics import (
+    flicker as flicker,
+    flicker_map as flicker_map,
+    static_mask as static_mask,
+)
 from ._mlaa import (
     MLAAConfig as MLAAConfig,
     MLAAParams as MLAAParams,
@@ -24,4 +30,10 @@ from ._taa import (
     taa_init as taa_init,
     taa_sequence as taa_sequence,
     taa_update as taa_update,
+)
+from ._task import (
+    taa_seq_loss as taa_seq_loss,
+    taa_seq_sample as taa_seq_sample,
+    taa_seq_scores as taa_seq_scores,
+    taa_seq_task as taa_seq_task,
 )
