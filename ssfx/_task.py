@@ -99,6 +99,8 @@ class Task:
       of extra measures reported next to the image metrics (lower is better).
     - `unjittered`: the image lies in the unjittered pixel grid of the frame's
       pose (TAA resolves jitter): `ssfx apply` writes the camera without it.
+    - `label_name`: what the sample labels stand for, with its unit (AO:
+      `"radius (world units)"`); fit reports give the test error per label.
     """
 
     name: str
@@ -114,6 +116,7 @@ class Task:
     tonemap: str | None = "reinhard"
     diagnostics: Callable[..., dict[str, Array]] | None = None
     unjittered: bool = False
+    label_name: str = "sample label"
 
     def apply(self, params: Params, inputs: Inputs, key: PRNGKeyArray | None) -> Array:
         """The scored image at the task's config (what the fitting engine calls)."""

@@ -123,3 +123,31 @@ def test_fit_on_a_dataset_reports_the_test_split_per_family(tmp_path, capsys):
            "--out", str(tmp_path / "x")]  # fmt: skip
     assert main(bad) == 2
     assert "--test names a split of --data" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # four fits through the CLI (~1-2 min on 2 cores)
+def test_fit_streams_a_dataset_with_starts_early_stopping_and_a_checkpoint(
+    tmp_path, capsys
+):
+    data = _dataset(tmp_path / "ds")
+    out = tmp_path / "fit"
+    argv = ["fit", "ssao", "--data", str(data), "--val", "val", "--test", "test",
+            "--out", str(out), "--max-steps", "3", "--fields", "intensity",
+            "--stream", "--starts", "2", "--patience", "1", "--checkpoint",
+            "--quiet"]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    report = (out / "report.md").read_text()
+    assert "### Starts of `fitted` (the best validation loss wins)" in report
+    assert "### Test MSE per radius (world units)" in report
+    fitted = json.loads((out / "metrics.json").read_text())["fits"]["fitted"]
+    assert len(fitted["starts"]) == 2 and fitted["val_history"]
+    assert (out / "checkpoint.npz").exists()
+    # The report and the checkpoint are never overwritten unasked; --resume
+    # reads the checkpoint back (a finished fit: no step is taken again).
+    assert main(argv) == 2
+    assert "already holds params.json" in capsys.readouterr().err
+    assert main([*argv, "--force"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    assert main([*argv, "--resume", "--force"]) == 0
+    again = json.loads((out / "metrics.json").read_text())["fits"]["fitted"]
+    assert again["values"] == fitted["values"]

@@ -1,9 +1,13 @@
 """`ssfx fit` and `ssfx eval`.
 
     ssfx fit EFFECT (--train DIR... [--heldout DIR...] |
-                     --data DATASET [--split train] [--val val]) --out DIR
+                     --data DATASET [--split train] [--val val] [--test test])
+             --out DIR
              [--solver lm|gn|bfgs|adam|grid] [--loss mse|relmse|ssim]
              [--fields A,B] [--max-steps N] [--params START.json]
+             [--stream] [--batch-size N] [--subsample N] [--patience N]
+             [--val-every N] [--starts N] [--seed N]
+             [--checkpoint [PATH]] [--resume]
              [--grid] [--force] [--quiet]
     ssfx eval EFFECT --data DIR... [--split S] [--params P.json] --out DIR
               [--force]
@@ -60,6 +64,60 @@ def add_parsers(sub) -> None:
     fit.add_argument("--fields", metavar="A,B", help="Params fields to fit")
     fit.add_argument("--max-steps", type=int, default=30, metavar="N")
     fit.add_argument("--params", metavar="P.json", help="start values (JSON)")
+    fit.add_argument(
+        "--stream",
+        action="store_true",
+        help="read the frames from disk as the fit needs them instead of holding "
+        "them in memory (datasets larger than memory; the least-squares solvers "
+        "still hold the frames they fit: see --subsample)",
+    )
+    fit.add_argument(
+        "--batch-size", type=int, metavar="N", help="adam: frames per step"
+    )
+    fit.add_argument(
+        "--subsample",
+        type=int,
+        metavar="N",
+        help="lm/gn/bfgs/grid: fit on N training frames drawn at random (--seed)",
+    )
+    fit.add_argument(
+        "--patience",
+        type=int,
+        metavar="N",
+        help="early stopping: stop after N validation evaluations without "
+        "improvement and keep the best (needs --val or --heldout)",
+    )
+    fit.add_argument(
+        "--val-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="steps between validations",
+    )
+    fit.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        metavar="N",
+        help="independent fits from the start values and N-1 random points "
+        "around them; the best on validation wins",
+    )
+    fit.add_argument(
+        "--seed", type=int, default=0, help="seed of --starts and --subsample"
+    )
+    fit.add_argument(
+        "--checkpoint",
+        nargs="?",
+        const="",
+        metavar="PATH",
+        help="write the fit's progress after every step (default "
+        "OUT/checkpoint.npz); --resume continues it",
+    )
+    fit.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the fit in the checkpoint (implies --checkpoint)",
+    )
     fit.add_argument(
         "--grid", action="store_true", help="also run the grid-search baseline"
     )
@@ -142,14 +200,24 @@ def run_fit(args: argparse.Namespace) -> int:
     from . import _report
     from ._evaluate import load_frames
     from ._fit import GridSearch, fit
+    from ._stream import stream_frames
 
     task = get_task(args.effect)
     out = Path(args.out)
     _check_out(out, ["params.json", "report.md"], args.force)
     train_folders, heldout_folders, test_folders = _fit_folders(args)
-    train = load_frames(task, train_folders)
-    heldout = load_frames(task, heldout_folders) if heldout_folders else None
-    test = load_frames(task, test_folders) if test_folders else None
+    checkpoint = None
+    if args.checkpoint is not None or args.resume:
+        checkpoint = Path(args.checkpoint or out / "checkpoint.npz")
+        if checkpoint.exists() and not args.resume:
+            raise ValueError(
+                f"{checkpoint} exists: pass --resume to continue that fit, or remove it"
+            )
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
+    read = stream_frames if args.stream else load_frames
+    train = read(task, train_folders)
+    heldout = read(task, heldout_folders) if heldout_folders else None
+    test = read(task, test_folders) if test_folders else None
     groups = _families(args.data, test) if test else None
     params0 = _report.load_params(task, args.params) if args.params else task.params()
     fields = args.fields.split(",") if args.fields else None
@@ -164,6 +232,14 @@ def run_fit(args: argparse.Namespace) -> int:
         solver=args.solver,
         heldout=heldout,
         max_steps=args.max_steps,
+        batch_size=args.batch_size,
+        subsample=args.subsample,
+        patience=args.patience,
+        val_every=args.val_every,
+        starts=args.starts,
+        seed=args.seed,
+        checkpoint=checkpoint,
+        resume=args.resume,
         progress=not args.quiet,
     )
     if args.grid:
@@ -176,6 +252,8 @@ def run_fit(args: argparse.Namespace) -> int:
             loss=args.loss,
             solver=GridSearch(),
             heldout=heldout,
+            subsample=args.subsample,
+            seed=args.seed,
             progress=not args.quiet,
         )
     out.mkdir(parents=True, exist_ok=True)
@@ -196,10 +274,15 @@ def run_fit(args: argparse.Namespace) -> int:
         overwrite=args.force,
     )
     for label, r in results.items():
-        held = f", held-out {r.heldout_loss.mean():.4g}" if len(r.heldout_loss) else ""
+        held = (
+            f", held-out {r.heldout_loss0.mean():.4g} -> {r.heldout_loss.mean():.4g}"
+            if len(r.heldout_loss)
+            else ""
+        )
         print(
             f"{label}: train loss {r.loss0:.4g} -> {r.loss:.4g}{held} "
-            f"({r.evaluations} evaluations, {r.seconds:.1f} s) {r.values}"
+            f"({r.evaluations} evaluations, {r.steps} steps, {r.result}, "
+            f"{r.seconds:.1f} s) {r.values}"
         )
     print(f"wrote {out / 'params.json'} and {report}")
     return 0

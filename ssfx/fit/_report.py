@@ -57,6 +57,9 @@ def fit_summary(result: FitResult) -> dict:
         "seconds": result.seconds,
         "result": result.result,
         "train": list(result.train_names),
+        "heldout": list(result.heldout_names),
+        "starts": len(result.starts) or 1,
+        "best_start": result.best_start,
     }
 
 
@@ -111,12 +114,20 @@ def loss_figure(results: Mapping[str, FitResult], loss0: float, title: str) -> b
         if not len(h):
             continue
         per_eval = r.effect_evaluations / max(r.evaluations, 1)
-        ax.plot(h[:, 0] * per_eval, h[:, 1], label=f"{label} ({r.solver_name})")
-    ax.axhline(loss0, color="0.5", ls="--", lw=1, label="defaults")
+        (line,) = ax.plot(
+            h[:, 0] * per_eval, h[:, 1], label=f"{label} ({r.solver_name})"
+        )
+        v = r.val_history
+        if len(v):
+            ax.plot(
+                v[:, 1] * per_eval, v[:, 2], ls=":", marker=".", ms=3,
+                color=line.get_color(), label=f"{label}: validation loss",
+            )  # fmt: skip
+    ax.axhline(loss0, color="0.5", ls="--", lw=1, label="defaults (train)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("effect evaluations (frames)")
-    ax.set_ylabel("training loss (best so far)")
+    ax.set_ylabel("loss (training: best so far)")
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
@@ -269,21 +280,57 @@ def _test_section(task, results, label_params, test, groups, key, metrics) -> li
     if groups:
         per = {lab: group_means(t, groups) for lab, t in tables.items()}
         metrics["test_by_group"] = per
-        names = list(per["defaults"])
-        labels = [lab for lab in per if lab != "defaults"]
-        rows = []
-        for g in names:
-            d = per["defaults"][g]["mse"]
-            row = [g, per["defaults"][g]["frames"], d]
-            for lab in labels:
-                f = per[lab][g]["mse"]
-                row += [f, f"{1 - f / d:+.1%}" if d > 0 else "-"]
-            rows.append(row)
-        header = ["group", "frames", "defaults MSE"]
-        for lab in labels:
-            header += [f"{lab} MSE", f"{lab} cut"]
-        lines += ["### Test MSE per family", "", _table(header, rows), ""]
+        lines += ["### Test MSE per family", "", _group_table(per, "family"), ""]
+    labels = {n: n.split("@", 1)[1] for n in test if "@" in n}
+    if labels and len(set(labels.values())) > 1:
+        per = {lab: group_means(t, labels) for lab, t in tables.items()}
+        metrics["test_by_label"] = per
+        what = task.label_name
+        lines += [f"### Test MSE per {what}", "", _group_table(per, what), ""]
     return lines
+
+
+def _group_table(per: Mapping[str, Mapping[str, Mapping]], what: str) -> str:
+    """Mean test MSE per group for the defaults and each fit, with the cut."""
+    names = list(per["defaults"])
+    labels = [lab for lab in per if lab != "defaults"]
+    rows = []
+    for g in names:
+        d = per["defaults"][g]["mse"]
+        row = [g, per["defaults"][g]["frames"], d]
+        for lab in labels:
+            f = per[lab][g]["mse"]
+            row += [f, f"{1 - f / d:+.1%}" if d > 0 else "-"]
+        rows.append(row)
+    header = [what, "frames", "defaults MSE"]
+    for lab in labels:
+        header += [f"{lab} MSE", f"{lab} cut"]
+    return _table(header, rows)
+
+
+def _starts_section(label: str, r: FitResult) -> list[str]:
+    """The starts of a multi-start fit, the winner marked."""
+    fields = list(r.fields)
+    rows = []
+    for i, st in enumerate(r.starts):
+        rows.append([
+            f"{i}{' (best)' if i == r.best_start else ''}",
+            *[_fmt(st["values0"][f]) for f in fields],
+            *[_fmt(st["values"][f]) for f in fields],
+            _fmt(st["train_loss"]),
+            _fmt(st["val_loss"]) if math.isfinite(st["val_loss"]) else "-",
+            st["steps"],
+            st["result"],
+        ])  # fmt: skip
+    header = ["start", *[f"{f} (start)" for f in fields], *fields,
+              "train loss", "val loss", "steps", "result"]  # fmt: skip
+    by = "validation" if r.heldout_names else "training"
+    return [
+        f"### Starts of `{label}` (the best {by} loss wins)",
+        "",
+        _table(header, rows),
+        "",
+    ]
 
 
 def write_report(
@@ -361,6 +408,10 @@ def write_report(
             else None,
             "result": r.result,
             "devices": r.devices,
+            "fitted_frames": r.fitted_frames,
+            "val_history": r.val_history.tolist(),
+            "starts": list(r.starts),
+            "best_start": r.best_start,
             "train_frames": dict(
                 zip(r.train_names, map(float, r.train_loss), strict=True)
             ),
@@ -446,7 +497,16 @@ def write_report(
             [label] + [_fmt(float(np.asarray(getattr(r.params, f)))) for f in fields]
         )
     lines += [_table(["fit", *fields], prow), ""]
+    for label, r in results.items():
+        if len(r.starts) > 1:
+            lines += _starts_section(label, r)
     lines += ["## Training loss", "", "![loss](loss.png)", ""]
+    if any(len(r.val_history) for r in results.values()):
+        lines += [
+            "Dotted: the validation loss after each step (it picks among starts "
+            "and stops the fit early with patience).",
+            "",
+        ]
 
     if heldout:
         preds = {
