@@ -13,9 +13,18 @@ Gradients are reverse mode, of `sum(ct * AV)` with a fixed random cotangent,
 with respect to every Params field and the depth map. Params are XeGTAO's
 defaults with `softness = 0.02` (the soft horizon costs the same as the hard
 one; it is what a fit would use).
+
+Every case above has GTAO's default denoiser (`GTAOConfig.denoise_passes`, 2
+passes). Its cost is the pair `gtao.high.no_denoiser` (the estimator alone,
+`denoise_passes=0`, baseline the same gather) and `gtao.high.denoiser` (the
+default high config again, baseline `gtao.high.no_denoiser`: its ratio is
+denoiser on over off, both timed in the same run); the same pair for the
+gradient, `gtao.high.grad.no_denoiser` and `gtao.high.grad.denoiser`.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -89,3 +98,69 @@ def _register(level: str, config: GTAOConfig) -> None:
 
 for _level, _config in _LEVELS:
     _register(_level, _config)
+
+
+# -- the denoiser on and off -----------------------------------------------------
+
+
+def _register_denoiser(level: str, config: GTAOConfig) -> None:
+    taps = _taps(config)
+    off = dataclasses.replace(config, denoise_passes=0)
+    info = {
+        "level": level,
+        "slices": config.slices,
+        "steps": config.steps,
+        "taps": taps,
+        "falloff": config.falloff,
+    }
+
+    def forward(cfg):
+        def setup(ctx: Context) -> Case:
+            cam, gb = _scenes.scene(ctx.width, ctx.height)
+            return Case(lambda g, c, p: gtao(g, c, p, config=cfg), (gb, cam, _PARAMS))
+
+        return setup
+
+    def grad(cfg):
+        def setup(ctx: Context) -> Case:
+            cam, gb = _scenes.scene(ctx.width, ctx.height)
+
+            def loss(p, view_z, g, c, ct):
+                g = eqx.tree_at(lambda b: b.view_z, g, view_z)
+                return jnp.sum(ct * gtao(g, c, p, config=cfg))
+
+            return Case(
+                jax.grad(loss, argnums=(0, 1)),
+                (_PARAMS, gb.view_z, gb, cam, cotangent(ctx.shape)),
+            )
+
+        return setup
+
+    on = {**info, "denoise_passes": config.denoise_passes}
+    benchmark(
+        f"gtao.{level}.no_denoiser",
+        baseline=f"gtao.baseline.gather_{taps}",
+        config={**info, "denoise_passes": 0},
+        description=f"`gtao` forward without the denoiser, {taps} depth reads",
+    )(forward(off))
+    benchmark(
+        f"gtao.{level}.denoiser",
+        baseline=f"gtao.{level}.no_denoiser",
+        config=on,
+        description="`gtao` forward with its default denoiser (ratio: over off)",
+    )(forward(config))
+    benchmark(
+        f"gtao.{level}.grad.no_denoiser",
+        baseline=f"gtao.{level}.no_denoiser",
+        config={**info, "denoise_passes": 0, "wrt": "every Params field and view_z"},
+        description="`gtao` gradient without the denoiser (ratio: over its forward)",
+    )(grad(off))
+    benchmark(
+        f"gtao.{level}.grad.denoiser",
+        baseline=f"gtao.{level}.grad.no_denoiser",
+        config={**on, "wrt": "every Params field and view_z"},
+        description="`gtao` gradient with the default denoiser (ratio: over off)",
+    )(grad(config))
+
+
+_register_denoiser("high", GTAOConfig.quality("high"))

@@ -8,8 +8,14 @@ thresholds are the mean absolute error measured at commit time (48x36) with a
 30% margin, per scene, method and radius, as Mitsuba's render tests keep
 per-scene thresholds. They guard against regressions; `ssfx.fit` is what
 lowers the error.
+
+`gtao` is GTAO as it ships, with its depth-aware denoiser
+(`GTAOConfig.denoise_passes`, default 2); its thresholds were re-measured
+when the denoiser was added. `gtao_raw` is the estimator alone
+(`denoise_passes=0`), with the thresholds measured before the denoiser.
 """
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +31,10 @@ METHODS = {
     "ssao": (ao.ssao, ao.SSAOParams),
     "hbao": (ao.hbao, ao.HBAOParams),
     "gtao": (ao.gtao, ao.GTAOParams),
+    "gtao_raw": (
+        functools.partial(ao.gtao, config=ao.GTAOConfig(denoise_passes=0)),
+        ao.GTAOParams,
+    ),
     "sao": (ao.sao, ao.SAOParams),
 }
 
@@ -46,28 +56,29 @@ class SceneConfig:
 
 # Measured with default Params (radius = reference radius) on the committed
 # 48x36 frames: `python -m tests.test_ao_references` prints the table (MAE and
-# MSE; SAO's entries measured when it was added, with the others unchanged).
+# MSE; SAO's entries measured when it was added, GTAO's with its denoiser when
+# that was added, both with the others unchanged).
 CONFIGS = {
     "crease": SceneConfig(
         "crease",
         {
-            ("ssao", 0.25): 0.0360, ("hbao", 0.25): 0.0466, ("gtao", 0.25): 0.0220,
-            ("sao", 0.25): 0.0405,
-            ("ssao", 0.5): 0.0526, ("hbao", 0.5): 0.0716, ("gtao", 0.5): 0.0431,
-            ("sao", 0.5): 0.0502,
-            ("ssao", 1.0): 0.0820, ("hbao", 1.0): 0.1135, ("gtao", 1.0): 0.0819,
-            ("sao", 1.0): 0.0991,
+            ("ssao", 0.25): 0.0360, ("hbao", 0.25): 0.0466, ("gtao", 0.25): 0.0306,
+            ("sao", 0.25): 0.0405, ("gtao_raw", 0.25): 0.0220,
+            ("ssao", 0.5): 0.0526, ("hbao", 0.5): 0.0716, ("gtao", 0.5): 0.0282,
+            ("sao", 0.5): 0.0502, ("gtao_raw", 0.5): 0.0431,
+            ("ssao", 1.0): 0.0820, ("hbao", 1.0): 0.1135, ("gtao", 1.0): 0.0541,
+            ("sao", 1.0): 0.0991, ("gtao_raw", 1.0): 0.0819,
         },
     ),
     "mirror": SceneConfig(
         "mirror",
         {
-            ("ssao", 0.25): 0.0214, ("hbao", 0.25): 0.0288, ("gtao", 0.25): 0.0212,
-            ("sao", 0.25): 0.0219,
-            ("ssao", 0.5): 0.0478, ("hbao", 0.5): 0.0466, ("gtao", 0.5): 0.0511,
-            ("sao", 0.5): 0.0535,
-            ("ssao", 1.0): 0.0684, ("hbao", 1.0): 0.0606, ("gtao", 1.0): 0.0839,
-            ("sao", 1.0): 0.0667,
+            ("ssao", 0.25): 0.0214, ("hbao", 0.25): 0.0288, ("gtao", 0.25): 0.0179,
+            ("sao", 0.25): 0.0219, ("gtao_raw", 0.25): 0.0212,
+            ("ssao", 0.5): 0.0478, ("hbao", 0.5): 0.0466, ("gtao", 0.5): 0.0408,
+            ("sao", 0.5): 0.0535, ("gtao_raw", 0.5): 0.0511,
+            ("ssao", 1.0): 0.0684, ("hbao", 1.0): 0.0606, ("gtao", 1.0): 0.0610,
+            ("sao", 1.0): 0.0667, ("gtao_raw", 1.0): 0.0839,
         },
     ),
 }  # fmt: skip

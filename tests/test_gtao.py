@@ -1,6 +1,7 @@
 """GTAO: analytic cases, convergence, gradients, transformations, bad input."""
 
 import functools
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -8,10 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import quad
+from scipy.ndimage import binary_erosion
 
 import ssfx
 from ssfx import _screen
 from ssfx.ao import _common as ao_common, _gtao as gtao_module
+from ssfx.ao._denoise import DepthEdges, depth_edges, edge_aware_denoise
 from ssfx.ao._gtao import (
     QUALITY_LEVELS,
     GTAOConfig,
@@ -55,6 +58,8 @@ def _jit(config):
         gb, cam, params, radius=radius, config=config, key=key
     ))  # fmt: skip
 
+
+REFERENCES = Path(__file__).parent / "references"
 
 HIGH = GTAOConfig()
 MEDIUM = GTAOConfig.quality("medium")
@@ -202,6 +207,12 @@ def test_crease_matches_the_quadrature_converges_and_is_monotone():
     (1, 4) / (3, 8) / (6, 16); (12, 24) gives 0.0062 / 0.022 (another key).
     The remaining bias is the horizon found by discrete steps, always below
     the true one.
+
+    This is the estimator alone (`denoise_passes=0`): the denoiser is a 3x3
+    blur, which on this noise-free analytic case only adds its own bias, the
+    darkest pixels next to the crease averaged with brighter ones on their
+    plane (measured at (6, 16): MAE 0.0087 / 0.0157 with 1 / 2 passes, mean
+    error +0.13 within 0.05 R of the crease with 2).
     """
     radius = 0.5
     cam, gb, reference, judged, distance, floor = _crease(radius=radius)
@@ -209,7 +220,7 @@ def test_crease_matches_the_quadrature_converges_and_is_monotone():
     params = GTAOParams(**_EXACT)
     errors = []
     for slices, steps in [(1, 4), (3, 8), (6, 16)]:
-        run = _jit(GTAOConfig(slices=slices, steps=steps))
+        run = _jit(GTAOConfig(slices=slices, steps=steps, denoise_passes=0))
         av = np.asarray(run(gb, cam, params, radius=radius))
         errors.append(np.abs(av - reference)[judged])
     mean = [float(e.mean()) for e in errors]
@@ -288,6 +299,8 @@ _FIELDS = (
     "final_power",
     "softness",
     "depth_bias",
+    "denoise_blur_beta",
+    "denoise_depth_tolerance",
 )
 
 
@@ -295,7 +308,9 @@ def test_gradients_match_finite_differences_float64():
     """Every Params field, the radius input and the depth map against central
     differences, each at a point where GTAO is smooth (a sample crossing a
     pixel boundary between the crease's two planes is a jump in value: see
-    `check_directional_derivative`)."""
+    `check_directional_derivative`). `GRAD_CONFIG` has the default denoiser,
+    so its two fields and its edge weights' depth derivatives are in it."""
+    assert GRAD_CONFIG.denoise_passes == GTAOConfig().denoise_passes > 0
     with jax.enable_x64(True):
         cam, gb, position, floor = crease_scene(17, 13)
         cam, gb = to_float64(cam), to_float64(gb)
@@ -346,14 +361,18 @@ def test_gradients_match_finite_differences_float64():
 
         # The soft horizon sends gradient to every occluder, the hard one to
         # the highest only: the depths reached from the pixels next to the
-        # crease (20 with the hard maximum, 28 with softness 0.05).
+        # crease (20 with the hard maximum, 28 with softness 0.05). Counted
+        # for the estimator: the denoiser (which spreads every gradient over
+        # 3x3 per pass) switched off as XeGTAO does it, with a huge beta, and
+        # what it still sends (below 1e-12 of the rest) not counted.
         distance = np.where(floor, position[..., 0], position[..., 1])
         near = jnp.asarray(np.asarray(~gb.sky) & (distance < 0.1), jnp.float64)
-        hard = eqx.tree_at(lambda p: p.softness, params, jnp.float64(0.0))
-        reached = [
-            int(jnp.sum(run(p, z, near, gb, cam, radius)[1][1] != 0))
-            for p in (hard, params)
-        ]
+        sharp = eqx.tree_at(lambda p: p.denoise_blur_beta, params, jnp.float64(1e15))
+        hard = eqx.tree_at(lambda p: p.softness, sharp, jnp.float64(0.0))
+        reached = []
+        for p in (hard, sharp):
+            g = jnp.abs(run(p, z, near, gb, cam, radius)[1][1])
+            reached.append(int(jnp.sum(g > 1e-9 * jnp.max(g))))
         assert reached[1] > 1.25 * reached[0], reached
 
 
@@ -400,6 +419,327 @@ def test_hostile_gbuffers_give_finite_values_and_gradients():
     np.testing.assert_allclose(av, 1.0, atol=1e-6)
     for leaf in jax.tree_util.tree_leaves(grads):
         assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+# -- the denoiser ----------------------------------------------------------------
+
+
+_TOLERANCE = float(GTAOParams().denoise_depth_tolerance)
+
+
+@jax.jit
+def _edges_of(cam, gb, tolerance=_TOLERANCE):
+    g = _screen.view_geometry(gb, cam)
+    return depth_edges(g.view_z, g.sky, tolerance), g.sky
+
+
+def test_denoiser_edges_cut_depth_steps_and_creases_not_planes():
+    # Facing plane: every link between two pixels of the image is exactly 1;
+    # links off the image are 0.
+    cam, gb = facing_plane(9, 7)
+    edges, _ = _edges_of(cam, gb)
+    np.testing.assert_array_equal(edges.left[:, 1:], 1.0)
+    np.testing.assert_array_equal(edges.right[:, :-1], 1.0)
+    np.testing.assert_array_equal(edges.top[1:], 1.0)
+    np.testing.assert_array_equal(edges.bottom[:-1], 1.0)
+    for e, border in zip(edges, (np.s_[:, 0], np.s_[:, -1], np.s_[0], np.s_[-1]),
+                         strict=True):  # fmt: skip
+        np.testing.assert_array_equal(e[border], 0.0)
+    # A depth step of 0.6 at 2 m (30% of the depth): cut (below 1e-30); the
+    # links on either plane are 1.
+    cam, gb = depth_step_scene(17, 13)
+    edges, _ = _edges_of(cam, gb)
+    step = 17 // 2
+    assert float(jnp.max(edges.right[:, step - 1])) < 1e-30
+    assert float(jnp.max(edges.left[:, step])) < 1e-30
+    np.testing.assert_array_equal(edges.right[:, : step - 1], 1.0)
+    np.testing.assert_array_equal(edges.right[:, step:-1], 1.0)
+    # Tilted planes (the crease's floor and wall, at least 2 px from the
+    # crease): the plain depth difference is many tolerances (link median
+    # 0.001 left-right), the slope-adjusted one is not (median 0.996, 10th
+    # percentile 0.93, measured at 47x35). XeGTAO's edges are for depth
+    # discontinuities: a crease, continuous in depth, is not reliably cut
+    # (links across it average 0.3 here), which AO, continuous across a
+    # crease, does not need.
+    cam, gb, _, floor = crease_scene(47, 35)
+    edges, sky = _edges_of(cam, gb)
+    covered = ~np.asarray(sky)
+    inner = binary_erosion(floor & covered, np.ones((5, 5))) | binary_erosion(
+        ~floor & covered, np.ones((5, 5))
+    )
+    assert inner.sum() > 1000
+    z = np.asarray(gb.view_z)
+    plain = np.exp(-np.square((z[:, :-1] - z[:, 1:]) / (0.0099 * z[:, 1:])))
+    assert np.median(plain[inner[:, 1:]]) < 0.1
+    for e in edges:
+        assert np.median(np.asarray(e)[inner]) > 0.99
+        assert np.percentile(np.asarray(e)[inner], 10) > 0.9
+    # Sky pixels link to nothing, nothing links to the sky.
+    cam = tilted_camera(17, 13)
+    edges, sky = _edges_of(cam, plane_gbuffer(cam, sky_rows=2))
+    np.testing.assert_array_equal(np.asarray(edges.top)[:3], 0.0)
+    for e in edges:
+        np.testing.assert_array_equal(np.asarray(e)[:2], 0.0)
+
+
+def _step_values(cam, rng):
+    """A noisy map whose mean is 0.3 left of the middle column and 0.9 right
+    of it (where `depth_step_scene` steps)."""
+    h, w = cam.shape
+    mean = np.where(np.arange(w)[None, :] < w // 2, 0.3, 0.9)
+    noise = 0.08 * rng.standard_normal((h, w))
+    return jnp.asarray(np.broadcast_to(mean, (h, w)) + noise, jnp.float32), mean
+
+
+def test_denoiser_keeps_depth_edges_and_removes_noise_within_surfaces():
+    """With a depth step under a step in AO, nothing crosses the step; on a
+    flat depth the same values blur across it."""
+    rng = np.random.default_rng(5)
+    cam, gb = depth_step_scene(17, 13)
+    values, mean = _step_values(cam, rng)
+    p = GTAOParams()
+    passes = GTAOConfig().denoise_passes
+
+    def run(gbuffer):
+        edges, sky = _edges_of(cam, gbuffer)
+        return np.asarray(
+            edge_aware_denoise(
+                values, edges, sky, passes=passes, blur_beta=p.denoise_blur_beta
+            )
+        )
+
+    kept = run(gb)
+    step = 17 // 2
+    interior = np.s_[1:-1, 1:-1]
+    # Columns beside the step keep their side's mean (the noise's mean over
+    # 13 rows is ~0.02).
+    for col in (step - 1, step):
+        assert abs(kept[:, col].mean() - mean[0, col]) < 0.05, col
+    # Noise within each plane is reduced (measured: std 0.080 -> 0.027).
+    residual = (kept - mean)[interior]
+    raw = (np.asarray(values) - mean)[interior]
+    assert residual.std() < 0.5 * raw.std(), (residual.std(), raw.std())
+    # Without the depth step the AO step is blurred: the columns beside it
+    # move toward each other by more than 0.1.
+    flat = run(facing_plane(17, 13)[1])
+    assert flat[:, step - 1].mean() - mean[0, step - 1] > 0.1
+    assert mean[0, step] - flat[:, step].mean() > 0.1
+    # Sky pixels keep their value and are read by no neighbour.
+    sky_rows = jnp.asarray(gb.view_z).at[:3].set(jnp.inf)
+    sky_gb = with_view_z(gb, sky_rows)
+    bright = values.at[:3].set(1e3)
+    edges, sky = _edges_of(cam, sky_gb)
+    out = edge_aware_denoise(bright, edges, sky, passes=passes, blur_beta=1.2)
+    np.testing.assert_array_equal(out[:3], bright[:3])
+    assert float(jnp.max(out[3:])) < 1.5
+
+
+def _high_pass_energy(error, mask):
+    """Mean square of `error` minus the mean of its 3x3 neighbours in `mask`,
+    over `mask`: the part of the error that a smooth bias does not explain."""
+    e = np.where(mask, error, 0.0)
+    m = mask.astype(np.float64)
+    pe, pm = np.pad(e, 1), np.pad(m, 1)
+    h, w = e.shape
+    total = sum(pe[i : i + h, j : j + w] for i in range(3) for j in range(3))
+    count = sum(pm[i : i + h, j : j + w] for i in range(3) for j in range(3))
+    local = total / np.maximum(count, 1)
+    return float(np.square(error - local)[mask].mean())
+
+
+def test_denoiser_removes_the_crease_noise_against_the_reference(ssfx_reference):
+    """The committed ray-traced crease frame (48x36, R = 0.5, 1024 spp): along
+    its creases (reference AV below 0.8) the denoised error has a third of
+    the high-frequency energy of the raw one, and the MSE over all surface
+    pixels falls from 0.0069 to 0.0029 (measured with 2 passes)."""
+    frame = ssfx_reference.frame(REFERENCES / "crease" / "frame_0000")
+    reference, stderr = frame.ao(0.5)
+    covered = np.asarray(~frame.gbuffer.sky)
+    crease = covered & (reference < 0.8)
+    assert crease.sum() > 100
+    params = GTAOParams()
+    raw, denoised = (
+        np.asarray(_jit(config)(frame.gbuffer, frame.camera, params))
+        for config in (GTAOConfig(denoise_passes=0), HIGH)
+    )
+    energy = [_high_pass_energy(a - reference, crease) for a in (raw, denoised)]
+    mse = [float(np.square(a - reference)[covered].mean()) for a in (raw, denoised)]
+    # The reference's own noise is far below both (mean stderr^2 < 1e-4).
+    assert float(np.square(stderr)[covered].mean()) < 0.1 * energy[1]
+    assert energy[1] < 0.35 * energy[0], energy
+    assert mse[1] < 0.5 * mse[0], mse
+
+
+def test_denoiser_gradients_match_finite_differences_float64():
+    """The denoiser alone, two passes (the early and the final beta), on a
+    depth step with depth noise of about the edge tolerance, so that links
+    are neither 0 nor 1: depth, beta and tolerance against central
+    differences."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(2)
+        cam, gb = to_float64(depth_step_scene(13, 9))
+        z0 = gb.view_z + 0.02 * jnp.asarray(rng.standard_normal(cam.shape))
+        z0 = z0.at[0, :3].set(jnp.inf)  # sky
+        values = jnp.asarray(rng.uniform(0.0, 1.0, cam.shape))
+        u = jnp.asarray(rng.standard_normal(cam.shape))
+
+        @jax.jit
+        def loss(z, beta, tolerance):
+            g = _screen.view_geometry(with_view_z(gb, z), cam)
+            edges = depth_edges(g.view_z, g.sky, tolerance)
+            out = edge_aware_denoise(values, edges, g.sky, passes=2, blur_beta=beta)
+            return jnp.sum(u * out)
+
+        grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))
+        beta, tol = jnp.float64(1.2), jnp.float64(0.0099)
+        edges, _ = _edges_of(cam, with_view_z(gb, z0), tol)
+        links = np.concatenate([np.ravel(e) for e in edges])
+        assert np.mean((links > 0.05) & (links < 0.95)) > 0.2  # partial links
+        fds = [
+            check_directional_derivative(
+                lambda t: loss(z0, beta + t, tol),
+                lambda t: grad(z0, beta + t, tol)[1],
+                what="denoise_blur_beta",
+            ),
+            check_directional_derivative(
+                lambda t: loss(z0, beta, tol + t),
+                lambda t: grad(z0, beta, tol + t)[2],
+                what="denoise_depth_tolerance",
+            ),
+        ]
+        assert all(abs(fd) > 1e-3 for fd in fds), fds
+        covered = jnp.isfinite(z0)
+        for _ in range(3):
+            v = jnp.where(covered, jnp.asarray(rng.standard_normal(cam.shape)), 0.0)
+            v = v / jnp.linalg.norm(v)
+            check_directional_derivative(
+                lambda t, v=v: loss(z0 + t * v, beta, tol),
+                lambda t, v=v: jnp.vdot(grad(z0 + t * v, beta, tol)[0], v),
+                what="view_z",
+                # Links vary on the scale of the tolerance (0.02 here): a step
+                # of 1e-6 would see their curvature as a kink.
+                eps=1e-8,
+            )
+
+
+def test_denoiser_on_hostile_gbuffers_is_finite_at_extreme_params():
+    """Depth jumps of 1e4, NaN, negative depth, zero normals and sky, with the
+    bent normal blurred too, at tolerances and betas far outside their
+    defaults: values, bent normals and gradients stay finite."""
+    cam, gb = _hostile()
+    config = GTAOConfig.quality("low", bent_normals=True, denoise_passes=3)
+
+    @jax.jit
+    def run(p, z):
+        def loss(p, z):
+            av, bent = gtao(with_view_z(gb, z), cam, p, config=config)
+            return jnp.sum(av) + jnp.sum(bent), (av, bent)
+
+        return jax.grad(loss, (0, 1), has_aux=True)(p, z)
+
+    for beta, tolerance in ((1e-6, 1e-6), (1e6, 1e3), (1.2, 1e-9)):
+        p = GTAOParams(denoise_blur_beta=beta, denoise_depth_tolerance=tolerance)
+        grads, (av, bent) = run(p, gb.finite_view_z())
+        assert bool(jnp.all(jnp.isfinite(av))) and bool(jnp.all(jnp.isfinite(bent)))
+        assert bool(jnp.all((av >= 0) & (av <= 1)))
+        assert bool(jnp.all(av[np.asarray(gb.sky)] == 1.0))
+        for leaf in jax.tree_util.tree_leaves(grads):
+            assert bool(jnp.all(jnp.isfinite(leaf))), (beta, tolerance)
+
+
+# -- temporal accumulation -------------------------------------------------------
+
+
+def test_accumulate_averages_noise_over_frames_and_follows_motion():
+    rng = np.random.default_rng(7)
+    h, w = 9, 11
+    truth = jnp.asarray(rng.uniform(0.2, 0.9, (h, w)))
+    frames = truth + 0.1 * jnp.asarray(rng.standard_normal((60, h, w)))
+    alpha = 0.1
+
+    def step(history, av):
+        out = ssfx.ao.gtao_accumulate(history, av, alpha)
+        return out, out
+
+    _, outs = jax.lax.scan(jax.jit(step), frames[0], frames[1:])
+    # A static EMA keeps sqrt(alpha / (2 - alpha)) = 0.23 of the noise's std
+    # (measured here: the last 20 frames, 0.1 -> about 0.023).
+    residual = float(jnp.std(outs[-20:] - truth))
+    assert residual < 0.35 * 0.1, residual
+    # alpha = 1 keeps no history; valid = 0 drops it; valid = 1 changes nothing.
+    prev, av = frames[0], frames[1]
+    np.testing.assert_array_equal(ssfx.ao.gtao_accumulate(prev, av, 1.0), av)
+    np.testing.assert_allclose(
+        ssfx.ao.gtao_accumulate(prev, av, 0.3, valid=jnp.zeros((h, w), bool)), av
+    )
+    np.testing.assert_allclose(
+        ssfx.ao.gtao_accumulate(prev, av, 0.3, valid=jnp.ones((h, w))),
+        0.3 * av + 0.7 * prev,
+        rtol=1e-6,
+    )
+    # Motion: the history is read at pixel + motion (here 2 px right, 1 px
+    # up, whole pixels: exact); off the image, this frame alone.
+    motion = jnp.broadcast_to(jnp.asarray([2.0, -1.0]), (h, w, 2))
+    out = np.asarray(ssfx.ao.gtao_accumulate(prev, av, 0.25, motion=motion))
+    want = 0.25 * np.asarray(av)[1:, :-2] + 0.75 * np.asarray(prev)[:-1, 2:]
+    np.testing.assert_allclose(out[1:, :-2], want, rtol=1e-6)
+    np.testing.assert_allclose(out[0], np.asarray(av)[0], rtol=1e-6)
+    np.testing.assert_allclose(out[:, -1], np.asarray(av)[:, -1], rtol=1e-6)
+
+
+def test_accumulate_gradients_match_finite_differences_float64():
+    """alpha, the history and the motion (fractional, 0.3 px from the pixel
+    centres: bilinear weights are smooth there) against central
+    differences."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(8)
+        h, w = 7, 8
+        prev = jnp.asarray(rng.uniform(0, 1, (h, w)))
+        av = jnp.asarray(rng.uniform(0, 1, (h, w)))
+        motion = jnp.asarray(rng.integers(-1, 2, (h, w, 2)) + 0.3, jnp.float64)
+        valid = jnp.asarray(rng.uniform(0.2, 1.0, (h, w)))
+        u = jnp.asarray(rng.standard_normal((h, w)))
+
+        def loss(alpha, prev, motion):
+            out = ssfx.ao.gtao_accumulate(prev, av, alpha, motion=motion, valid=valid)
+            return jnp.sum(u * out)
+
+        grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))
+        alpha = jnp.float64(0.2)
+        check_directional_derivative(
+            lambda t: loss(alpha + t, prev, motion),
+            lambda t: grad(alpha + t, prev, motion)[0],
+            what="alpha",
+        )
+        for _ in range(2):
+            v = jnp.asarray(rng.standard_normal((h, w)))
+            check_directional_derivative(
+                lambda t, v=v: loss(alpha, prev + t * v, motion),
+                lambda t, v=v: jnp.vdot(grad(alpha, prev + t * v, motion)[1], v),
+                what="history",
+            )
+            m = jnp.asarray(rng.standard_normal((h, w, 2)))
+            m = m / jnp.linalg.norm(m)
+            check_directional_derivative(
+                lambda t, m=m: loss(alpha, prev, motion + t * m),
+                lambda t, m=m: jnp.vdot(grad(alpha, prev, motion + t * m)[2], m),
+                what="motion",
+            )
+
+
+def test_accumulate_bad_arguments_name_the_argument():
+    prev = jnp.ones((5, 6))
+    for alpha in (0.0, -0.1, 1.5, np.nan, np.inf):
+        with raises_named("alpha"):
+            ssfx.ao.gtao_accumulate(prev, prev, alpha)
+    with raises_named("alpha"):
+        ssfx.ao.gtao_accumulate(prev, prev, jnp.ones(3) * 0.1)
+    with raises_named("history"):
+        ssfx.ao.gtao_accumulate(jnp.ones((5, 5)), prev, 0.1)
+    with raises_named("motion"):
+        ssfx.ao.gtao_accumulate(prev, prev, 0.1, motion=jnp.zeros((5, 6)))
+    with raises_named("valid"):
+        ssfx.ao.gtao_accumulate(prev, prev, 0.1, valid=jnp.ones((6, 5)))
 
 
 # -- transformations -------------------------------------------------------------
@@ -460,6 +800,8 @@ def test_new_params_never_recompile_and_keys_are_deterministic():
     run(gb, cam, p, key, r)
     p = GTAOParams(radius_multiplier=np.float32(0.6), depth_bias=jnp.float32(0))
     run(gb, cam, p, key, r)
+    p = GTAOParams(denoise_blur_beta=3.0, denoise_depth_tolerance=0.02)
+    run(gb, cam, p, key, r)
     run(gb, cam, GTAOParams(), key, jnp.float32(0.3))
     run(gb, cam, GTAOParams(), key, jnp.asarray(0.2, jnp.float32))
     assert run._cache_size() == compiled
@@ -512,6 +854,10 @@ def test_quality_levels_are_xegtao_s():
         pytest.approx(2.0),
         pytest.approx(2.2),
     )
+    # XeGTAO's DenoiseBlurBeta; two passes measured best (docs/ao.md).
+    assert float(p.denoise_blur_beta) == pytest.approx(1.2)
+    assert GTAOConfig().denoise_passes == 2
+    assert all(GTAOConfig.quality(k).denoise_passes == 2 for k in QUALITY_LEVELS)
 
 
 def test_bad_arguments_name_the_argument():
@@ -522,11 +868,18 @@ def test_bad_arguments_name_the_argument():
         ("steps", dict(steps=2.5)),
         ("falloff", dict(falloff="cubic")),
         ("bent_normals", dict(bent_normals=1)),
+        ("denoise_passes", dict(denoise_passes=-1)),
+        ("denoise_passes", dict(denoise_passes=1.0)),
     ]:
         with raises_named(name):
             GTAOConfig(**bad)
     with raises_named("level"):
         GTAOConfig.quality("extreme")
+    with raises_named("denoise_passes"):
+        GTAOConfig.quality("low", denoise_passes=-2)
+    edges = DepthEdges(*(jnp.ones((7, 9)),) * 4)
+    with raises_named("passes"):
+        edge_aware_denoise(jnp.ones((7, 9)), edges, gb.sky, passes=1.5, blur_beta=1)
     for value in (-1.0, 0.0, np.nan, np.inf):
         with raises_named("radius"):
             gtao(gb, cam, params, radius=value)
@@ -540,6 +893,9 @@ def test_bad_arguments_name_the_argument():
         ("final_power", np.nan),
         ("softness", -1e-3),
         ("depth_bias", 1.0),
+        ("denoise_blur_beta", 0.0),
+        ("denoise_depth_tolerance", -0.01),
+        ("denoise_depth_tolerance", np.inf),
     ]:
         with raises_named(name):
             GTAOParams(**{name: value})

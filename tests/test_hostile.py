@@ -67,8 +67,9 @@ EFFECTS = {
         g, c, p, config=ao.SSAOConfig(samples=4, blur_radius=1))),
     "hbao": (ao.HBAOParams, lambda g, c, x, p: ao.hbao(
         g, c, p, config=ao.HBAOConfig(directions=2, steps=2, blur_radius=1))),
+    # With its depth-aware denoiser (two passes: the early and the final beta).
     "gtao": (ao.GTAOParams, lambda g, c, x, p: ao.gtao(
-        g, c, p, config=ao.GTAOConfig.quality("low"))),
+        g, c, p, config=ao.GTAOConfig.quality("low", denoise_passes=2))),
     "sao": (ao.SAOParams, lambda g, c, x, p: ao.sao(
         g, c, p, config=ao.SAOConfig(samples=4, blur_radius=1))),
     "dof": (dof.DoFParams, lambda g, c, x, p: dof.dof(

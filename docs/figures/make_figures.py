@@ -10,6 +10,12 @@
 - `ao_sao.png` (docs/ao.md): the four AO effects at their defaults on the
   committed 48x36 reference frames (`tests/references/{crease,mirror}`), next
   to the ray-traced ambient visibility, and SAO minus the reference.
+- `ao_gtao_denoise.png` (docs/ao.md, "GTAO's denoiser"): crops of GTAO without
+  and with its depth-aware denoiser (`GTAOConfig.denoise_passes` 0 and the
+  default) on the committed references, each minus the ray-traced AV, with
+  the MSE over all surface pixels of the frame in the titles.
+
+`python docs/figures/make_figures.py NAME.png ...` draws only those.
 
 Deterministic; each PNG is well under 200 KB.
 """
@@ -323,12 +329,74 @@ def ao_sao_figure(path: Path, radius: float = 0.5) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    for name, draw in (
-        ("camera_space.png", camera_space_figure),
-        ("projection.png", projection_figure),
-        ("ao_sao.png", ao_sao_figure),
-    ):
+#: The crop of each reference frame (rows, columns) the denoiser figure shows.
+DENOISE_CROPS = {
+    "crease": (slice(4, 32), slice(6, 42)),
+    "mirror": (slice(4, 32), slice(6, 42)),
+}
+
+
+def ao_gtao_denoise_figure(path: Path, radius: float = 1.0) -> None:
+    """GTAO without and with its denoiser, each minus the reference (crops)."""
+    scenes = tuple(DENOISE_CROPS)
+    configs = (
+        ("no denoiser", ao.GTAOConfig(denoise_passes=0)),
+        (f"{ao.GTAOConfig().denoise_passes} passes (default)", ao.GTAOConfig()),
+    )
+    fig, axes = plt.subplots(len(scenes), 5, figsize=(9.5, 3.6))
+    for row, scene in zip(axes, scenes, strict=True):
+        frame = read_frame(REFERENCES / scene / "frame_0000")
+        reference = frame.image("ao", layer=ao_layers(radius)[0])
+        sky = np.asarray(frame.gbuffer.sky)
+        crop = DENOISE_CROPS[scene]
+        panels = [("ray traced", reference, None)]
+        errors = []
+        for name, config in configs:
+            av = np.asarray(
+                ao.gtao(
+                    frame.gbuffer, frame.camera, ao.GTAOParams(), radius=radius,
+                    config=config,
+                )
+            )  # fmt: skip
+            mse = float(np.square(av - reference)[~sky].mean())
+            panels.append((f"{name}\nMSE {mse:.4f}", av, None))
+            errors.append((f"{name} - ref", np.where(sky, np.nan, av - reference)))
+        for ax, (name, image, _) in zip(row[:3], panels, strict=True):
+            ax.imshow(image[crop], cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+            ax.set_title(name, fontsize=8)
+        for ax, (name, diff) in zip(row[3:], errors, strict=True):
+            im = ax.imshow(
+                diff[crop], cmap="RdBu_r", vmin=-0.3, vmax=0.3,
+                interpolation="nearest",
+            )  # fmt: skip
+            ax.set_title(name, fontsize=8)
+        row[0].set_ylabel(scene, fontsize=9)
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.subplots_adjust(left=0.03, right=0.91, top=0.84, bottom=0.02, wspace=0.08,
+                        hspace=0.35)  # fmt: skip
+    fig.colorbar(im, cax=fig.add_axes((0.925, 0.12, 0.01, 0.66)), label="AV error")
+    fig.suptitle(
+        f"GTAO at its defaults, R = {radius:g}, crops of the committed 48x36 "
+        "references (MSE: whole frame, surface pixels; red: too bright)",
+        fontsize=9,
+    )
+    fig.savefig(path, dpi=DPI, metadata=PNG_META)
+    plt.close(fig)
+
+
+FIGURES = {
+    "camera_space.png": camera_space_figure,
+    "projection.png": projection_figure,
+    "ao_sao.png": ao_sao_figure,
+    "ao_gtao_denoise.png": ao_gtao_denoise_figure,
+}
+
+
+def main(names: list[str] | None = None) -> None:
+    for name in names or FIGURES:
+        draw = FIGURES[name]
         path = HERE / name
         draw(path)
         size_kb = path.stat().st_size / 1024
@@ -337,4 +405,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

@@ -14,6 +14,7 @@ from ._common import (
     falloff as falloff,
     tiled_noise as tiled_noise,
 )
+from ._denoise import gtao_accumulate as gtao_accumulate
 from ._gtao import GTAOConfig as GTAOConfig, GTAOParams as GTAOParams, gtao as gtao
 from ._hbao import HBAOConfig as HBAOConfig, HBAOParams as HBAOParams, hbao as hbao
 from ._sao import SAOConfig as SAOConfig, SAOParams as SAOParams, sao as sao

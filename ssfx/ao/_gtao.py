@@ -58,11 +58,15 @@ Design decisions (see the function docstrings for the details):
 - **Left out of XeGTAO on purpose**, because each breaks the exactness above:
   the `+ saturate((10 - radius_px) / 100) / 2` fade for small radii and the
   `lerp(|n_proj|, 1, 0.05)` fudge. XeGTAO's depth MIP chain (a bandwidth
-  optimisation of GPUs) and its denoiser are not part of the estimator.
+  optimisation of GPUs) is left out too. XeGTAO's depth-aware spatial
+  denoiser is not part of the estimator: `gtao` applies it after it
+  (`GTAOConfig.denoise_passes`, `ssfx.ao._denoise`; 0 gives the raw
+  estimate).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Literal
 
@@ -87,6 +91,7 @@ from ._common import (
     noise_tile as _noise_tile,
     prepare,
 )
+from ._denoise import depth_edges, edge_aware_denoise
 
 #: XeGTAO's quality levels, `(slices, steps per side)`: `XeGTAO.h`, `QualityLevel`
 #: 0-3 (low, medium, high, ultra). High is XeGTAO's default.
@@ -128,6 +133,14 @@ class GTAOConfig(eqx.Module):
       flat surface is exactly unoccluded at any slice count; `False` is the
       paper's and XeGTAO's plain average, exact only as `slices -> infinity`
       (one slice over-brightens or darkens tilted surfaces by up to 40%).
+    - `denoise_passes`: passes of XeGTAO's depth-aware 3x3 spatial denoiser
+      (`DenoisePasses`: 0 off, 1 "sharp", 2 "medium", 3 "soft";
+      `ssfx.ao._denoise`) over the visibility (and the bent normal); default
+      2, measured: the lowest MSE over surface pixels against the committed
+      ray-traced references (`crease` and `mirror`, R = 0.25 / 0.5 / 1, at
+      default Params; mean over the six 0.00719, against 0.00743 with 1 pass,
+      XeGTAO's default, 0.00742 with 3 and 0.01139 with none; docs/ao.md,
+      "GTAO's denoiser", has the table).
 
     The defaults are XeGTAO's "high" quality; `GTAOConfig.quality(level)` gives
     the others.
@@ -138,6 +151,7 @@ class GTAOConfig(eqx.Module):
     falloff: Falloff = eqx.field(static=True, default="constant")
     bent_normals: bool = eqx.field(static=True, default=False)
     slice_normalization: bool = eqx.field(static=True, default=True)
+    denoise_passes: int = eqx.field(static=True, default=2)
 
     def __check_init__(self):
         check_int("slices", self.slices, minimum=1)
@@ -145,6 +159,7 @@ class GTAOConfig(eqx.Module):
         check_choice("falloff", self.falloff, FALLOFFS)
         check_bool("bent_normals", self.bent_normals)
         check_bool("slice_normalization", self.slice_normalization)
+        check_int("denoise_passes", self.denoise_passes, minimum=0)
 
     @classmethod
     def quality(
@@ -154,6 +169,7 @@ class GTAOConfig(eqx.Module):
         falloff: Falloff = "constant",
         bent_normals: bool = False,
         slice_normalization: bool = True,
+        denoise_passes: int = 2,
     ) -> GTAOConfig:
         """XeGTAO's quality preset `level`: slices x steps of 1x2, 2x2, 3x3, 9x3."""
         check_choice("level", level, tuple(QUALITY_LEVELS))
@@ -164,6 +180,7 @@ class GTAOConfig(eqx.Module):
             falloff=falloff,
             bent_normals=bent_normals,
             slice_normalization=slice_normalization,
+            denoise_passes=denoise_passes,
         )
 
 
@@ -203,6 +220,16 @@ class GTAOParams(Params):
       toward the camera so that rounding on flat surfaces never reads as
       occlusion, in [0, 1) (dimensionless; default 1e-5, XeGTAO's value for
       FP32 depth).
+    - `denoise_blur_beta`: weight of the centre pixel in the denoiser's last
+      pass, against neighbour weights of at most 1 (XeGTAO's
+      `DenoiseBlurBeta`; earlier passes use a fifth of it); dimensionless,
+      > 0 (default 1.2, XeGTAO's). Larger is sharper; unused with
+      `config.denoise_passes = 0`.
+    - `denoise_depth_tolerance`: the depth difference to a neighbour, as a
+      fraction of the pixel's view depth, at which the denoiser's link to it
+      falls to `1/e` (slope-adjusted, `ssfx.ao._denoise`); dimensionless, > 0
+      (default 0.0099: half weight where XeGTAO's edge ramp
+      `saturate(1.25 - |dz| / (0.011 z))` has it).
     """
 
     radius_multiplier: Float[Array, ""] = param(1.457, unit="dimensionless", gt=0)
@@ -214,6 +241,10 @@ class GTAOParams(Params):
     final_power: Float[Array, ""] = param(2.2, unit="dimensionless", gt=0)
     softness: Float[Array, ""] = param(0.0, unit="dimensionless", ge=0)
     depth_bias: Float[Array, ""] = param(1e-5, unit="dimensionless", ge=0, lt=1)
+    denoise_blur_beta: Float[Array, ""] = param(1.2, unit="dimensionless", gt=0)
+    denoise_depth_tolerance: Float[Array, ""] = param(
+        0.0099, unit="dimensionless", gt=0
+    )
 
 
 def _weights(base, radius_world, falloff_range, kind):
@@ -315,12 +346,13 @@ def gtao(
     - `radius`: XeGTAO's `EffectRadius`: the radius of the ambient visibility
       estimated, world units (> 0; default 0.5, XeGTAO's).
     - `config`: `GTAOConfig` (static: slices, steps, falloff kind, bent
-      normals).
+      normals, denoiser passes).
     - `key`: PRNG key of the per-pixel slice rotation and step jitter (a 4x4
       tile of stratified noise, `ssfx.ao._common.tiled_noise`); `None` uses
       the fixed key `jax.random.key(0)`.
 
-    **Returns:** the ambient visibility `AV ** final_power`, `(h, w)` in
+    **Returns:** the ambient visibility `AV ** final_power`, after
+    `config.denoise_passes` passes of the depth-aware denoiser, `(h, w)` in
     [0, 1], 1 = unoccluded, exactly 1 at sky pixels. With
     `config.bent_normals`, the pair `(av, bent_normal)` where `bent_normal` is
     `(h, w, 3)`: the unit camera-space direction of least occlusion (the
@@ -351,9 +383,36 @@ def gtao(
     params, geometry, radius_world = prepare(
         gbuffer, camera, params, GTAOParams, config, GTAOConfig, key, radius
     )
-    return _gtao(
+    out = _gtao(
         geometry, camera, radius_world, params, config, _noise_tile(resolve_key(key))
     )
+    if config.denoise_passes == 0:
+        return out
+    return _denoise(out, geometry, params, config)
+
+
+def _denoise(out, geometry, params, config):
+    """XeGTAO's spatial denoiser over the whole image (after the strips: it
+    reads neighbours across strip boundaries), with edges from the depth map
+    as XeGTAO's main pass computes them."""
+    edges = depth_edges(geometry.view_z, geometry.sky, params.denoise_depth_tolerance)
+    blur = functools.partial(
+        edge_aware_denoise,
+        edges=edges,
+        sky=geometry.sky,
+        passes=config.denoise_passes,
+        blur_beta=params.denoise_blur_beta,
+    )
+    if not config.bent_normals:
+        # A weighted mean of values in [0, 1] stays there, up to rounding.
+        return finish(blur(out), geometry.sky)
+    av, bent = out
+    av, *bent = blur((av, bent[..., 0], bent[..., 1], bent[..., 2]))
+    # XeGTAO normalises the blurred bent normal (here once, after the passes).
+    sq = S.dot(bent, bent)
+    good = (sq > TINY) & ~geometry.sky
+    inv = jnp.where(good, 1.0 / jnp.sqrt(jnp.where(good, sq, 1.0)), 0.0)
+    return finish(av, geometry.sky), jnp.stack([b * inv for b in bent], axis=-1)
 
 
 def _tile(x: Array, h: int, w: int) -> Array:

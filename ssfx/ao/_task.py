@@ -69,6 +69,7 @@ def _task(name, effect, params, config, fit_fields, summary) -> Task:
         refs=("beauty", "ao"),
         options=("radius",),
         tonemap=None,
+        label_name="radius (world units)",
     )
 
 
@@ -99,6 +100,8 @@ TASKS = (
             "falloff_range",
             "sample_distribution_power",
             "final_power",
+            "denoise_blur_beta",
+            "denoise_depth_tolerance",
         ),
         "GTAO vs ray-traced ambient visibility (XeGTAO's tuned parameters)",
     ),
