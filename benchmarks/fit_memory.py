@@ -465,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="48 frames at 128x128, 2 steps: a smoke run (8 min on 2 loaded cores)",
+        help="48 frames at 128x128, 2 steps: a smoke run (minutes)",
     )
     parser.add_argument(
         "--data-dir", type=Path, help="where the temporary dataset goes"
