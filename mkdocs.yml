@@ -103,6 +103,7 @@ nav:
       - ssfx.dof: api/dof.md
       - ssfx.aa: api/aa.md
       - ssfx.fit: api/fit.md
+      - ssfx.presets: api/presets.md
       - ssfx.frames: api/frames.md
       - ssfx.io: api/io.md
       - ssfx.testing: api/testing.md

@@ -351,6 +351,38 @@ def _render(
     return {n: frames_by_scene[n] for n in names}, family_frames
 
 
+def _evaluate_presets(dataset_dir: Path) -> list[dict]:
+    """The shipped presets (`ssfx.presets`) against the defaults on the family
+    dataset's test split: MSE over surface pixels, every sample (frame x
+    radius), beside the test MSE each preset recorded when it was fitted (the
+    same scenes when this run made the dataset the preset was fitted on)."""
+    import ssfx.fit as F
+    import ssfx.presets
+
+    try:
+        folders = ssfx.frames.dataset_frames(dataset_dir, "test")
+    except ssfx.frames.FrameError:
+        return []
+    rows = []
+    for name in ssfx.presets.available():
+        task = tasks.get_task(name)
+        samples = F.load_frames(task, folders)
+        params, _ = ssfx.presets.load(name)
+        mse = {}
+        for which, p in (("defaults", task.params()), ("preset", params)):
+            got = F.evaluate(task, p, samples, metrics=("mse",))
+            mse[which] = float(np.mean([r["mse"] for r in got.values()]))
+        info = ssfx.presets.info(name)
+        rows.append({
+            "task": name,
+            "samples": len(samples),
+            **mse,
+            "recorded": info["scores"]["test"],
+            "recorded_dataset": info["dataset"]["path"],
+        })  # fmt: skip
+    return rows
+
+
 def _made(result) -> None:
     if not result.ok:
         raise RuntimeError(result.error_summary())
@@ -444,6 +476,7 @@ def main(argv=None) -> int:
         [frames[0] for frames in frames_by_scene.values()], out / "ao"
     )
     family_ao = _evaluate_ao(family_frames, None)
+    presets = _evaluate_presets(out / "families") if family_frames else []
     all_frames = [f for frames in frames_by_scene.values() for f in frames]
     _contact_sheet(
         [frames[0] for frames in frames_by_scene.values()], out / "contact_sheet.png"
@@ -483,6 +516,7 @@ def main(argv=None) -> int:
             "frames": [str(p.relative_to(out)) for p in family_frames],
             "ao": family_ao,
             "ao_by_family": _by_family(family_ao),
+            "presets": presets,
         },
         "fit": fit_rows,
     }
@@ -567,6 +601,9 @@ def _report(summary: dict, out: Path) -> str:
     by_family = (summary.get("families") or {}).get("ao_by_family")
     if by_family:
         lines += _family_lines(summary["families"])
+    presets = (summary.get("families") or {}).get("presets")
+    if presets:
+        lines += _preset_lines(presets)
     if summary.get("fit"):
         lines += ["", *fitting.report_lines(summary["fit"], out)]
     return "\n".join(lines) + "\n"
@@ -596,6 +633,31 @@ def _family_lines(families: dict) -> list[str]:
             f"| {family} | {radius:g} | {floor:.5f} | "
             + " | ".join(f"{cells[(family, radius, m)]['mse']:.4f}" for m in methods)
             + " |"
+        )
+    return lines
+
+
+def _preset_lines(rows: list[dict]) -> list[str]:
+    lines = [
+        "",
+        "## Shipped presets on the families' test split",
+        "",
+        "`ssfx.presets` (`Params.fitted()`): fitted on the train split of a "
+        "family dataset made as this one is (`python -m experiments.presets`). "
+        "MSE over surface pixels, mean over the test split's samples (frame x "
+        "radius); *recorded* is the test MSE the preset's file holds.",
+        "",
+        "| effect | samples | defaults MSE | preset MSE | cut "
+        "| recorded defaults / preset |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cut = 1 - r["preset"] / r["defaults"] if r["defaults"] > 0 else float("nan")
+        rec = r["recorded"]
+        lines.append(
+            f"| {r['task']} | {r['samples']} | {r['defaults']:.5f} | "
+            f"{r['preset']:.5f} | {cut:+.1%} | {rec['defaults']['mse']:.5f} / "
+            f"{rec['fitted']['mse']:.5f} |"
         )
     return lines
 

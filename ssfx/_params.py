@@ -211,6 +211,19 @@ class Params(eqx.Module):
             out = eqx.tree_at(lambda p, n=name: getattr(p, n), out, value)
         return out
 
+    @classmethod
+    def fitted(cls):
+        """The values fitted on a rendered dataset that ssfx ships for this
+        class (`ssfx.presets`: where they come from and how well they do
+        are recorded in the preset file).
+
+        **Raises:** `ValueError` when no preset holds this class.
+        """
+        from . import presets
+
+        params, _ = presets.load(presets.for_params(cls))
+        return params
+
     def to_dict(self) -> dict[str, float]:
         """Every field as a Python float (exact: float32 values round-trip)."""
         return {name: float(np.asarray(getattr(self, name))) for name in self.specs()}

@@ -593,7 +593,8 @@ def fit(
       around it (normal of scale `start_spread` in the unconstrained
       coordinates, seeded by `seed`); the best on the validation loss wins (on
       the training loss without `heldout`).
-    - `chunk_size`: frames per evaluation when streaming.
+    - `chunk_size`: frames per evaluation when scoring losses (and per
+      gradient evaluation of a streamed full batch).
     - `checkpoint`: a `.npz` file the fit's progress is written to (atomically)
       after every step; with `resume=True` an interrupted fit continues from
       it and ends where an uninterrupted one ends. An existing checkpoint is
@@ -727,7 +728,9 @@ def fit(
 
     def frame_parts(params, src: Source):
         nums, dens = [], []
-        for data in src.chunks(chunk_size if src.streamed else None):
+        # Chunked in memory too: scoring all frames in one batch would hold
+        # every frame's intermediates at once.
+        for data in src.chunks(chunk_size):
             num, den = parts(params, _put(data, devices))
             nums.append(np.asarray(num, np.float64)[: len(data.weight)])
             dens.append(np.asarray(den, np.float64)[: len(data.weight)])
