@@ -740,6 +740,21 @@ def fit(
         num, den = frame_parts(params, src)
         return float(loss.from_parts(num.sum(), den.sum()))
 
+    # Per-frame training parts by the unconstrained point they were scored
+    # at: the winner's end-of-start score is reused by the result's (a
+    # streamed training set is then read once less).
+    train_parts: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def train_parts_at(z):
+        k = np.asarray(z).tobytes()
+        if k not in train_parts:
+            train_parts[k] = frame_parts(domain.to_params(z, params0), train_src)
+        return train_parts[k]
+
+    def train_parts_loss(z) -> float:
+        num, den = train_parts_at(z)
+        return float(loss.from_parts(num.sum(), den.sum()))
+
     def val_loss(z) -> float:
         return source_loss(domain.to_params(z, params0), val_src)
 
@@ -795,9 +810,7 @@ def fit(
                     train_src=train_src,
                     devices=devices,
                     chunk_num=chunk_num,
-                    train_loss=lambda z: source_loss(
-                        domain.to_params(z, params0), train_src
-                    ),
+                    train_loss=lambda z: train_parts_loss(z),
                     domain=domain,
                     params0=params0,
                     loss=loss,
@@ -853,13 +866,13 @@ def fit(
         else np.zeros((0, 3))
     )
 
-    def scores(p, src):
-        num, den = frame_parts(p, src)
+    def scores(p, src, z_at=None):
+        num, den = frame_parts(p, src) if z_at is None else train_parts_at(z_at)
         per = np.asarray(loss.from_parts(num, den), np.float64)
         return float(loss.from_parts(num.sum(), den.sum())), per
 
     total0, train_loss0 = scores(params0, train_src)
-    total1, train_loss1 = scores(params, train_src)
+    total1, train_loss1 = scores(params, train_src, z_at=z)
     if val_src is not None:
         held0 = scores(params0, val_src)[1]
         held1 = scores(params, val_src)[1]
