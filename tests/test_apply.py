@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -152,8 +153,10 @@ def test_apply_ao_alias_and_radius_are_the_same_as_the_effect(tmp_path):
             str(out), "--radius", "0.25"]  # fmt: skip
     assert main(argv) == 0
     gb, cam = ssfx.io.read_gbuffer(frame / frames.GBUFFER)
-    want = jax.jit(lambda g, c: ssfx.ao.gtao(g, c, ssfx.ao.GTAOParams(), radius=0.25))(
-        gb, cam
+    # Params and radius as arguments, as the command passes them (constants
+    # closed over would be folded by XLA, a last-bit difference).
+    want = jax.jit(lambda g, c, p, r: ssfx.ao.gtao(g, c, p, radius=r))(
+        gb, cam, ssfx.ao.GTAOParams(), jnp.float32(0.25)
     )
     np.testing.assert_array_equal(ssfx.io.read_image(out), np.asarray(want))
 
