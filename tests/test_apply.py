@@ -49,10 +49,9 @@ def _fit(effect, frame: Path, out: Path) -> Path:
     return out / "params.json"
 
 
-#: Run by default: one AO effect, one colour effect, one sequence, SAO (the
-#: cheapest four); the others (same code path: one loader, one jitted
-#: `Task.outputs`) in the slow suite.
-DEFAULT = {"ssao", "sao", "mlaa", "taa"}
+#: Run by default: one AO effect and SAO (the cheapest); the others (same
+#: code path: one loader, one jitted `Task.outputs`) in the slow suite.
+DEFAULT = {"ssao", "sao"}
 
 
 @pytest.mark.parametrize(

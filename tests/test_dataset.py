@@ -88,6 +88,7 @@ def test_family_names_without_the_families_package_is_a_clear_error(monkeypatch)
         ds.family_scene_names("all", 3, 0)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 @pytest.mark.mitsuba
 def test_no_ray_on_import_a_bad_address_is_one_line_and_the_default_is_local():
     """A fresh process: `import data_gen` and `data_gen.dataset` leave Ray
@@ -469,6 +470,7 @@ def test_killing_a_worker_loses_no_finished_frame_and_the_rerun_completes(
     assert victim not in pool.pids()  # Ray restarted the worker: a new process
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 @pytest.mark.mitsuba
 def test_a_killed_worker_s_frames_are_retried_in_the_same_run(pool, tmp_path):
     out = tmp_path / "retried"

@@ -274,6 +274,7 @@ def test_hostile_gbuffers_give_finite_values_and_gradients(size):
 # -- transformations and determinism -------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_vmap_no_recompile_and_keys():
     cam, gb = _layered()
     color = _texture(24, 32)

@@ -198,6 +198,7 @@ def test_crease_reference_is_the_numeric_integral_of_the_definition():
 _EXACT = dict(radius_multiplier=1.0, falloff_range=1e-3, final_power=1.0)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_crease_matches_the_quadrature_converges_and_is_monotone():
     """GTAO's cosine-weighted visibility is the AV integral when the horizons
     are exact (Jimenez et al. 2016): errors shrink as slices and steps grow.
@@ -264,6 +265,7 @@ def test_off_screen_samples_are_dropped_not_clamped():
     np.testing.assert_allclose(av[:, 0], av[:, 1], atol=0.05)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_falloff_kinds_and_thickness_order_the_occlusion():
     cam, gb, _, _ = crease_scene(17, 13)
     params = GTAOParams(radius_multiplier=1.0, falloff_range=1e-3)
@@ -622,6 +624,7 @@ def test_denoiser_gradients_match_finite_differences_float64():
             )
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_denoiser_on_hostile_gbuffers_is_finite_at_extreme_params():
     """Depth jumps of 1e4, NaN, negative depth, zero normals and sky, with the
     bent normal blurred too, at tolerances and betas far outside their
@@ -745,6 +748,7 @@ def test_accumulate_bad_arguments_name_the_argument():
 # -- transformations -------------------------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_matches_eager_and_vmap_matches_loop():
     cam, gb = depth_step_scene(17, 13)
     params = GTAOParams(radius_multiplier=0.7 * 1.457 / 0.5, softness=0.01)
@@ -813,6 +817,7 @@ def test_new_params_never_recompile_and_keys_are_deterministic():
     )
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_bent_normals_are_unit_and_equal_the_normal_on_planes():
     run = _jit(BENT)
     for cam, gb in _planes():

@@ -152,6 +152,7 @@ def test_hard_test_limit_on_a_depth_step(monkeypatch):
 # -- transformations and randomness ----------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_vmap_no_recompile_and_keys():
     check_transformations(
         hbao,

@@ -225,6 +225,7 @@ def test_finite_on_hostile_input(shape):
         assert bool(jnp.all(jnp.isfinite(leaf)))
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_vmap_no_recompile_deterministic():
     img, gb = soft_scene(10, 14)  # every Params field matters here
     cam = camera_of(gb)

@@ -69,6 +69,7 @@ def study(tmp_path_factory):
     return nb, out, json.loads((out / "study.json").read_text())
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 @pytest.mark.mitsuba
 def test_notebook_runs_and_writes_its_outputs(study):
     nb, out, data = study

@@ -341,6 +341,7 @@ def test_all_taps_off_screen_reads_one():
 # -- transformations and randomness ---------------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_vmap_no_recompile_and_keys():
     check_transformations(
         sao,

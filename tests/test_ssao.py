@@ -163,6 +163,7 @@ def test_hard_test_limit_on_a_depth_step(monkeypatch):
 # -- transformations and randomness ----------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_vmap_no_recompile_and_keys():
     check_transformations(
         ssao,
@@ -175,6 +176,7 @@ def test_jit_vmap_no_recompile_and_keys():
 # -- bad input ------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_bad_input_names_the_argument():
     cam, gb = facing_plane(17, 13)
     other, _ = facing_plane(16, 13)

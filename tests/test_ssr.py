@@ -329,6 +329,7 @@ def test_hostile_gbuffers_give_finite_values_and_gradients():
 # -- transformations -------------------------------------------------------------
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_eager_vmap_recompiles_and_keys():
     scene = _scene(16, 12, roughness=0.3)
     gb, cam, color = scene.gbuffer, scene.camera, scene.color
@@ -373,6 +374,7 @@ def test_jit_eager_vmap_recompiles_and_keys():
         np.testing.assert_allclose(batched.confidence[i], one.confidence, atol=1e-5)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_more_rays_lower_the_noise_of_glossy_reflections():
     scene = _scene(24, 18, roughness=0.25)
     check = scene.floor
@@ -482,6 +484,7 @@ def test_params_declare_units_and_the_old_intervals():
     assert SSRParams.bounds()["edge_fade"] == (0.0, 0.5)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_rough_surfaces_get_no_reflection_and_the_cutoff_has_a_gradient():
     """An all-diffuse scene (roughness 1, as Mitsuba's Cornell box in a
     data_gen G-buffer) gets confidence 0 at the default cutoff; below the

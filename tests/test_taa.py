@@ -326,6 +326,7 @@ def test_nan_and_zero_depth_are_sky_and_do_not_spread():
     assert bool(jnp.all(jnp.isfinite(out)))
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_jit_eager_vmap_no_recompile_deterministic():
     frames, _ = jittered_sequence(3, 8, 10)
     eager = taa_sequence(frames, TAAParams())[0]
@@ -460,6 +461,7 @@ def seq_case(n=4, h=8, w=10):
     return frames, refs
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_flicker_map_is_the_flicker_per_pixel_and_smoothing_is_bounded():
     frames, _ = jittered_sequence(4)
     c = frames.color
@@ -569,6 +571,7 @@ def test_sequence_loss_gradients_match_finite_differences_float64():
             assert abs(float(getattr(grad, name)) - fd) <= 1e-9 + 1e-5 * abs(fd)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_sequence_loss_and_packed_prediction_are_finite_on_hostile_input():
     h, w, n = 7, 9, 3
     rng = np.random.default_rng(4)
