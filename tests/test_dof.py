@@ -178,6 +178,7 @@ def test_blur_grows_with_the_aperture():
     assert 0 < diffs[0] < diffs[1] < diffs[2], diffs
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_mip_variant_approximates_the_full_resolution_gather():
     cam, gb = _layered(48, 64, near=6.0, far=12.0)
     x = np.linspace(0, 6 * np.pi, 64)

@@ -330,6 +330,7 @@ def test_fitted_ao_lowers_heldout_error_on_committed_references():
     assert after < 0.9 * before, (before, after, r.values)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_taa_evaluation_reports_flicker_next_to_the_error():
     """Task diagnostics: TAA's flicker is in every evaluation row, and TAA at its
     defaults flickers less than its aliased input (measured 0.0136 vs 0.0190 on

@@ -132,7 +132,14 @@ def test_closed_forms_match_quadrature():
 # -- analytic cases --------------------------------------------------------------
 
 
-@pytest.mark.parametrize("config", [LOW, MEDIUM, HIGH], ids=["low", "medium", "high"])
+@pytest.mark.parametrize(
+    "config",
+    [
+        pytest.param(LOW, id="low", marks=pytest.mark.slow),
+        pytest.param(MEDIUM, id="medium", marks=pytest.mark.slow),
+        pytest.param(HIGH, id="high"),
+    ],
+)
 def test_planes_are_unoccluded_everywhere_including_borders(config):
     f = _jit(config)
     for cam, gb in _planes():

@@ -197,6 +197,7 @@ def test_matches_the_paper_estimator_written_in_numpy(mip_levels):
     np.testing.assert_allclose(av[~ambiguous], expected[~ambiguous], atol=2e-5)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_mip_levels_change_only_far_taps():
     cam, gb, _, floor = crease_scene(95, 71)
 

@@ -14,6 +14,7 @@ import textwrap
 import matplotlib.figure  # noqa: F401 (see below)
 import matplotlib.image
 import numpy as np
+import pytest
 import scipy.stats  # noqa: F401
 import skimage.metrics  # noqa: F401
 
@@ -109,6 +110,7 @@ def test_pass_fail_and_shape_mismatch(pytester):
     assert not (pytester.path / "diag" / "test_example.py__test_close").exists()
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_default_diagnostics_folder_is_under_basetemp(pytester):
     _reference(pytester)
     _test_file(pytester, CHECKS)
@@ -185,6 +187,7 @@ def test_regenerate_writes_only_when_asked(pytester):
     _run(pytester).assert_outcomes(passed=2)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_regenerate_without_regenerator_fails(pytester):
     _reference(pytester)
     _test_file(
