@@ -86,6 +86,7 @@ def _dataset(root: Path) -> Path:
     return root
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_fit_on_a_dataset_reports_the_test_split_per_family(tmp_path, capsys):
     data = _dataset(tmp_path / "ds")
     out = tmp_path / "fit"

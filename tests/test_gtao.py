@@ -872,6 +872,7 @@ def test_quality_levels_are_xegtao_s():
     assert all(GTAOConfig.quality(k).denoise_passes == 2 for k in QUALITY_LEVELS)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_bad_arguments_name_the_argument():
     cam, gb = facing_plane(9, 7)
     params = GTAOParams()

@@ -268,6 +268,7 @@ def test_frames_and_fixture_registration(pytester):
     _run(pytester).assert_outcomes(passed=1)
 
 
+@pytest.mark.slow  # 10-40 s: in `make test-slow` (default-suite budget)
 def test_entry_point_with_jaxtyping_instrumentation(pytester):
     """The plugin loads from its entry point without importing ssfx, so that
     `--jaxtyping-packages=ssfx,...` (this project's addopts) still instruments it."""
