@@ -56,6 +56,34 @@ for _taps_count in sorted({_taps(c) for _, c in _LEVELS}):
 # -- GTAO -------------------------------------------------------------------------
 
 
+def _forward_case(config: GTAOConfig):
+    """Setup of `gtao`'s forward pass at `config`."""
+
+    def setup(ctx: Context) -> Case:
+        cam, gb = _scenes.scene(ctx.width, ctx.height)
+        return Case(lambda g, c, p: gtao(g, c, p, config=config), (gb, cam, _PARAMS))
+
+    return setup
+
+
+def _grad_case(config: GTAOConfig):
+    """Setup of `gtao`'s reverse-mode gradient (every Params field and view_z)."""
+
+    def setup(ctx: Context) -> Case:
+        cam, gb = _scenes.scene(ctx.width, ctx.height)
+
+        def loss(p, view_z, g, c, ct):
+            g = eqx.tree_at(lambda b: b.view_z, g, view_z)
+            return jnp.sum(ct * gtao(g, c, p, config=config))
+
+        return Case(
+            jax.grad(loss, argnums=(0, 1)),
+            (_PARAMS, gb.view_z, gb, cam, cotangent(ctx.shape)),
+        )
+
+    return setup
+
+
 def _register(level: str, config: GTAOConfig) -> None:
     taps = _taps(config)
     info = {
@@ -67,33 +95,18 @@ def _register(level: str, config: GTAOConfig) -> None:
         "loop": "fori_loop over steps; lax.map over strips of ~16k px",
     }
 
-    @benchmark(
+    benchmark(
         f"gtao.{level}",
         baseline=f"gtao.baseline.gather_{taps}",
         config=info,
         description=f"`gtao` forward, {taps} depth reads per pixel",
-    )
-    def _forward(ctx: Context) -> Case:
-        cam, gb = _scenes.scene(ctx.width, ctx.height)
-        return Case(lambda g, c, p: gtao(g, c, p, config=config), (gb, cam, _PARAMS))
-
-    @benchmark(
+    )(_forward_case(config))
+    benchmark(
         f"gtao.{level}.grad",
         baseline=f"gtao.{level}",
         config={**info, "wrt": "every Params field and view_z"},
         description="`gtao` reverse-mode gradient (ratio: over its forward)",
-    )
-    def _grad(ctx: Context) -> Case:
-        cam, gb = _scenes.scene(ctx.width, ctx.height)
-
-        def loss(p, view_z, g, c, ct):
-            g = eqx.tree_at(lambda b: b.view_z, g, view_z)
-            return jnp.sum(ct * gtao(g, c, p, config=config))
-
-        return Case(
-            jax.grad(loss, argnums=(0, 1)),
-            (_PARAMS, gb.view_z, gb, cam, cotangent(ctx.shape)),
-        )
+    )(_grad_case(config))
 
 
 for _level, _config in _LEVELS:
@@ -114,53 +127,31 @@ def _register_denoiser(level: str, config: GTAOConfig) -> None:
         "falloff": config.falloff,
     }
 
-    def forward(cfg):
-        def setup(ctx: Context) -> Case:
-            cam, gb = _scenes.scene(ctx.width, ctx.height)
-            return Case(lambda g, c, p: gtao(g, c, p, config=cfg), (gb, cam, _PARAMS))
-
-        return setup
-
-    def grad(cfg):
-        def setup(ctx: Context) -> Case:
-            cam, gb = _scenes.scene(ctx.width, ctx.height)
-
-            def loss(p, view_z, g, c, ct):
-                g = eqx.tree_at(lambda b: b.view_z, g, view_z)
-                return jnp.sum(ct * gtao(g, c, p, config=cfg))
-
-            return Case(
-                jax.grad(loss, argnums=(0, 1)),
-                (_PARAMS, gb.view_z, gb, cam, cotangent(ctx.shape)),
-            )
-
-        return setup
-
     on = {**info, "denoise_passes": config.denoise_passes}
     benchmark(
         f"gtao.{level}.no_denoiser",
         baseline=f"gtao.baseline.gather_{taps}",
         config={**info, "denoise_passes": 0},
         description=f"`gtao` forward without the denoiser, {taps} depth reads",
-    )(forward(off))
+    )(_forward_case(off))
     benchmark(
         f"gtao.{level}.denoiser",
         baseline=f"gtao.{level}.no_denoiser",
         config=on,
         description="`gtao` forward with its default denoiser (ratio: over off)",
-    )(forward(config))
+    )(_forward_case(config))
     benchmark(
         f"gtao.{level}.grad.no_denoiser",
         baseline=f"gtao.{level}.no_denoiser",
         config={**info, "denoise_passes": 0, "wrt": "every Params field and view_z"},
         description="`gtao` gradient without the denoiser (ratio: over its forward)",
-    )(grad(off))
+    )(_grad_case(off))
     benchmark(
         f"gtao.{level}.grad.denoiser",
         baseline=f"gtao.{level}.grad.no_denoiser",
         config={**on, "wrt": "every Params field and view_z"},
         description="`gtao` gradient with the default denoiser (ratio: over off)",
-    )(grad(config))
+    )(_grad_case(config))
 
 
 _register_denoiser("high", GTAOConfig.quality("high"))

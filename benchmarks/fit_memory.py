@@ -589,8 +589,6 @@ def main(argv: list[str] | None = None) -> int:
     md = markdown(rows, facts, machine, command.strip())
     print()
     print(md)
-    args.out.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     report = {
         "command": command.strip(),
         "machine": machine,
@@ -598,10 +596,9 @@ def main(argv: list[str] | None = None) -> int:
         "bar_gib": bar,
         "results": rows,
     }
-    json_path = args.out / f"fit-memory-{stamp}.json"
-    md_path = args.out / f"fit-memory-{stamp}.md"
-    json_path.write_text(json.dumps(report, indent=2) + "\n")
-    md_path.write_text(md)
+    from .run import write_results
+
+    json_path, md_path = write_results(args.out, "fit-memory", report, md)
     print(f"Wrote {json_path} and {md_path}")
     failed = [r for r in rows if r["status"] == "error" or r.get("verdict") == "FAIL"]
     if failed:

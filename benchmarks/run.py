@@ -86,6 +86,16 @@ def select(
     return [b for name, b in benches.items() if name in chosen]
 
 
+def write_results(out: Path, prefix: str, report: dict, md: str) -> tuple[Path, Path]:
+    """`OUT/PREFIX-<time>.json` (the report) and `.md` (its table)."""
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    json_path, md_path = out / f"{prefix}-{stamp}.json", out / f"{prefix}-{stamp}.md"
+    json_path.write_text(json.dumps(report, indent=2) + "\n")
+    md_path.write_text(md)
+    return json_path, md_path
+
+
 def machine_info() -> dict:
     import jax
 
@@ -458,8 +468,6 @@ def main(argv: list[str] | None = None) -> int:
     md = markdown(rows, machine, command.strip())
     print()
     print(md)
-    args.out.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     report = {
         "command": command.strip(),
         "machine": machine,
@@ -468,10 +476,7 @@ def main(argv: list[str] | None = None) -> int:
         "max_seconds": max_seconds,
         "results": rows,
     }
-    json_path = args.out / f"bench-{stamp}.json"
-    md_path = args.out / f"bench-{stamp}.md"
-    json_path.write_text(json.dumps(report, indent=2) + "\n")
-    md_path.write_text(md)
+    json_path, md_path = write_results(args.out, "bench", report, md)
     print(f"Wrote {json_path} and {md_path} ({total_s:.1f} s)")
     return 1 if any(r["status"] == "error" for r in rows) else 0
 
