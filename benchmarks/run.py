@@ -289,9 +289,13 @@ def run(
     quick: bool,
     reps: int,
     max_seconds: float,
+    sizes: tuple[tuple[int, int], ...] | None = None,
     log=print,
 ) -> list[dict]:
     """Measure every benchmark at each of its sizes (the first only if `quick`).
+
+    `sizes` (`(width, height)` pairs), when given, replaces every benchmark's
+    own sizes (`benchmarks.gpu` runs them all at 1920x1080 only).
 
     A benchmark with a baseline is timed interleaved with it, call by call, at
     the same size; the ratio is `median / baseline median` of that joint run.
@@ -299,9 +303,10 @@ def run(
     all_benches = registry()
     rows = []
     for bench in benches:
-        sizes = bench.sizes[:1] if quick else bench.sizes
+        own = bench.sizes if sizes is None else sizes
+        own = own[:1] if quick else own
         baseline = all_benches[bench.baseline] if bench.baseline else None
-        for width, height in sizes:
+        for width, height in own:
             row = {
                 "name": bench.name,
                 "kind": bench.kind,

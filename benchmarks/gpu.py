@@ -1,0 +1,160 @@
+"""Every effect's forward pass and gradient at 1920x1080, one table in milliseconds.
+
+    .venv/bin/python -m benchmarks.gpu                        # on JAX's default backend
+    JAX_PLATFORMS=cuda .venv/bin/python -m benchmarks.gpu     # on a GPU (jax[cuda12])
+
+The same registered benchmarks as `python -m benchmarks.run` (nothing here is
+GPU-specific: the cases are jitted JAX programs, and JAX picks the backend),
+run at 1920x1080 only. For each effect the *gradient* benchmark is run, which
+times its forward pass interleaved with it call by call (the forward pass is
+the gradient benchmark's baseline), so both columns come from one run. The
+gradient is that of a linear loss `sum(ct * effect(...))` with respect to the
+effect's parameters and the G-buffer inputs it reads, as in `benchmarks/`.
+
+The last column is the figure a production GPU implementation of the same
+technique is published with at 1080p, where one is known (a different
+program on a different GPU: a scale, not a comparison of like with like).
+
+Prints a Markdown table and writes `gpu-YYYYmmdd-HHMMSS.json` and `.md` to
+`--out` (default `benchmarks/results/`). The exit status is 1 if a benchmark
+raised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import os
+import sys
+import time
+from pathlib import Path
+
+from .run import _fmt, discover, machine_info, run, write_results
+
+SIZE = (1920, 1080)
+
+#: (effect, gradient benchmark, published 1080p GPU figure or None).
+#: The gradient benchmark's baseline is the effect's forward benchmark.
+EFFECTS: tuple[tuple[str, str, str | None], ...] = (
+    ("SSAO (high: 16 taps)", "ao.ssao.high.grad", None),
+    ("HBAO (high)", "ao.hbao.high.grad", "HBAO+: 1.26 ms"),
+    ("GTAO (high, denoised)", "gtao.high.grad", "XeGTAO High: 0.56 ms (RTX 2060)"),
+    ("SAO (high)", "ao.sao.high.grad", None),
+    ("SSR (linear, 64 steps)", "ssr.linear.s64.grad", "2 ms"),
+    ("SSR (Hi-Z, 48 iterations)", "ssr.hiz.s48.grad", "2 ms"),
+    ("DoF (CoC up to 8 px)", "dof.r8.grad", None),
+    ("MLAA", "aa.mlaa.grad", "SMAA: 1.3-2.6 ms"),
+    ("TAA (16-frame sequence)", "aa.taa.seq16.grad", "TAA: 1.9 ms per frame"),
+)
+
+
+def markdown(rows: list[dict], machine: dict, command: str, size: str) -> str:
+    lines = [
+        f"# ssfx at {size}: forward and gradient",
+        "",
+        f"Command: `{command}`  ",
+        f"Date: {machine['date']}  ",
+        f"Backend: {machine['jax_backend']} ({machine['device']}, "
+        f"{machine['device_count']} device(s)); jax {machine['jax']}; "
+        f"host {machine['cpu_count']} CPUs, {machine['cpu_model']}; "
+        f"load average (1 min) {_fmt(machine['load_average_1m'], '.2f')} at start",
+        "",
+        "| effect | forward (ms) | gradient (ms) | gradient / forward "
+        "| gradient memory (MiB) | published GPU figure |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(
+                f"| {r['effect']} | {r['status']}: {r.get('reason', '')[:60]} "
+                f"| | | | {r['published'] or ''} |"
+            )
+            continue
+        mem = r.get("memory")
+        mem_s = "-" if mem is None else f"{mem['bytes'] / 2**20:.0f}"
+        lines.append(
+            f"| {r['effect']} | {_fmt(r.get('baseline_median_ms'), '.2f')} "
+            f"| {r['median_ms']:.2f} | {_fmt(r['ratio'], '.2f')} | {mem_s} "
+            f"| {r['published'] or '-'} |"
+        )
+    lines += [
+        "",
+        "Forward: the effect's forward benchmark, timed interleaved with its "
+        "gradient. Memory: XLA's temporaries plus outputs of the compiled "
+        "gradient.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.gpu", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument(
+        "--size",
+        default=f"{SIZE[0]}x{SIZE[1]}",
+        help="WIDTHxHEIGHT (default 1920x1080; smaller for a smoke run)",
+    )
+    parser.add_argument("--reps", type=int, default=10, help="timed calls per case")
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=10.0,
+        help="stop timing a case after this long, once it has 3 samples",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("benchmarks/results"),
+        help="directory for the JSON and Markdown report",
+    )
+    args = parser.parse_args(argv)
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        parser.error(
+            f"--size: expected WIDTHxHEIGHT such as 1920x1080, got {args.size!r}"
+        )
+    if width < 16 or height < 16:
+        parser.error(f"--size: width and height must be >= 16, got {args.size!r}")
+
+    benches = discover()
+    missing = [name for _, name, _ in EFFECTS if name not in benches]
+    if missing:
+        raise SystemExit(f"benchmarks.gpu: unknown benchmarks {missing}")
+    machine = machine_info()
+    machine["date"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    command = "python -m benchmarks.gpu " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
+    print(f"Running {len(EFFECTS)} effects at {width}x{height} on {machine['device']}")
+    t0 = time.perf_counter()
+    rows = []
+    for effect, name, published in EFFECTS:
+        (row,) = run(
+            [benches[name]],
+            quick=False,
+            reps=args.reps,
+            max_seconds=args.max_seconds,
+            sizes=((width, height),),
+        )
+        rows.append({**row, "effect": effect, "published": published})
+    total_s = time.perf_counter() - t0
+    if hasattr(os, "getloadavg"):
+        machine["load_average_1m_end"] = os.getloadavg()[0]
+    md = markdown(rows, machine, command.strip(), f"{width}x{height}")
+    print()
+    print(md)
+    report = {
+        "command": command.strip(),
+        "machine": machine,
+        "total_seconds": total_s,
+        "results": rows,
+    }
+    json_path, md_path = write_results(args.out, "gpu", report, md)
+    print(f"Wrote {json_path} and {md_path} ({total_s:.1f} s)")
+    return 1 if any(r["status"] == "error" for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
