@@ -23,7 +23,10 @@ Variants:
   decoded depth (`Camera.position_from_view_z`); `position` rebuilt from the
   float32 depth alone;
 - `albedo` 8-bit sRGB, `roughness` 8-bit linear;
-- `layout`: the `"full"` (16 bytes) and `"compact"` (12 bytes) packings.
+- `layout`: the `"full"` (16 bytes) and `"compact"` (12 bytes) packings;
+
+and, to compare with, the effect's own sampling noise: its float32 output with
+key 1 instead of key 0 (zero for DoF and MLAA, which draw no samples).
 
 Writes `gbuffer_budget.json` (errors per case and variant, the octahedral
 error table, the angle between shading and geometric normals of every
@@ -172,22 +175,27 @@ def run_case(task_name: str, folder: str, rows) -> dict:
     camera = frame.camera
     params = task.params()
     key = jax.random.key(0)
-    effect = jax.jit(lambda x: task.run(params, x, task.config, key)[0])
+    effect = jax.jit(lambda x, k: task.run(params, x, task.config, k)[0])
     t0 = time.perf_counter()
-    base = np.asarray(effect(inputs), np.float64)
+    base = np.asarray(effect(inputs, key), np.float64)
     compile_s = time.perf_counter() - t0
     rms = float(np.sqrt(np.mean(base**2)))
+    # the effect's own sampling noise: the float32 G-buffer with another key
+    # (0 for the deterministic DoF and MLAA)
+    other = np.asarray(effect(inputs, jax.random.key(1)), np.float64)
+    noise = float(np.sqrt(np.mean((other - base) ** 2)))
     out = {
         "task": task_name,
         "frame": folder,
         "shape": list(gbuffer.shape),
         "output_rms": rms,
         "compile_and_first_run_s": compile_s,
+        "noise_key1": {"rmse": noise, "relative_rmse": noise / rms if rms else None},
         "variants": {},
     }
     for channel, setting in rows:
         q = _quantize_jit()(gbuffer, camera, channel, setting)
-        img = np.asarray(effect(_with_gbuffer(inputs, q)), np.float64)
+        img = np.asarray(effect(_with_gbuffer(inputs, q), key), np.float64)
         rmse = float(np.sqrt(np.mean((img - base) ** 2)))
         out["variants"][f"{channel}:{setting}"] = {
             "rmse": rmse,
@@ -238,6 +246,89 @@ def measure_octahedral(n: int = 2**20) -> dict[tuple[int, bool], tuple[float, fl
     return {k: (float(np.max(a)), float(np.mean(a))) for k, a in errors(v).items()}
 
 
+#: Depths at which `--measure-encodings` reports the depth error.
+DEPTH_SAMPLES = (0.1, 1.0, 10.0, 100.0, 1000.0)
+
+
+def depth_errors(camera) -> dict[str, dict[str, float]]:
+    """Largest measured relative depth error of each mode and bit depth near
+    each depth of `DEPTH_SAMPLES` (2001 depths in `[z, 1.05 z]`)."""
+    import jax
+
+    from ssfx import encoding as enc
+
+    zs = np.concatenate([np.linspace(z, 1.05 * z, 2001) for z in DEPTH_SAMPLES])
+    zs = zs.astype(np.float32)
+
+    @jax.jit
+    def run(z, camera):
+        out = {}
+        for mode in DEPTH_MODES:
+            for bits in DEPTH_BITS:
+                code = enc.encode_depth(z, camera, mode=mode, bits=bits)
+                out[f"{mode}{bits}"] = enc.decode_depth(
+                    code, camera, mode=mode, bits=bits
+                )
+        return out
+
+    out = {}
+    for key, decoded in run(zs, camera).items():
+        rel = np.abs(np.asarray(decoded, np.float64) - zs) / zs
+        out[key] = {
+            f"{z:g}": float(rel[i * 2001 : (i + 1) * 2001].max())
+            for i, z in enumerate(DEPTH_SAMPLES)
+        }
+    return out
+
+
+def layout_errors(folders=("mirror", "crease", "families/terrain")) -> dict:
+    """Per-field error of `pack_gbuffer` -> `unpack_gbuffer` on committed frames."""
+    from ssfx import encoding as enc
+    from ssfx.frames import read_frame
+
+    out = {}
+    for folder in folders:
+        frame = read_frame(REFS / folder / "frame_0000")
+        g, cam = frame.gbuffer, frame.camera
+        cov = ~np.asarray(g.sky_for(cam))
+        for name in enc.LAYOUTS:
+            u = enc.unpack_gbuffer(
+                enc.pack_gbuffer(g, cam, layout=name), cam, layout=name
+            )
+            z = np.asarray(g.view_z)[cov]
+            out[f"{folder}:{name}"] = {
+                "view_z_max_rel": float(
+                    np.max(np.abs(np.asarray(u.view_z)[cov] - z) / z)
+                ),
+                "position_max": float(
+                    np.max(
+                        np.linalg.norm(
+                            np.asarray(u.position) - np.asarray(g.position), axis=-1
+                        )[cov]
+                    )
+                ),
+                "normal_max_deg": float(
+                    np.max(np.asarray(enc.angle_deg(u.normal, g.normal))[cov])
+                ),
+                "geo_normal_max_deg": float(
+                    np.max(np.asarray(enc.angle_deg(u.geo_normal, g.geo_normal))[cov])
+                ),
+                "albedo_max_abs": float(
+                    np.max(np.abs(np.asarray(u.albedo) - np.asarray(g.albedo)))
+                ),
+                "roughness_max_abs": float(
+                    np.max(np.abs(np.asarray(u.roughness) - np.asarray(g.roughness)))
+                ),
+                "material_id_equal": bool(
+                    np.array_equal(np.asarray(u.material_id), np.asarray(g.material_id))
+                ),
+                "coverage_equal": bool(
+                    np.array_equal(np.asarray(u.coverage), cov.astype(np.float32))
+                ),
+            }
+    return out
+
+
 def normal_angles() -> dict[str, dict]:
     """Angle between shading and geometric normal (degrees) of every committed
     frame: what a layout that stores one normal loses."""
@@ -283,14 +374,18 @@ def figure(results: dict, path: Path) -> None:
     from matplotlib.colors import LogNorm
 
     cases = results["cases"]
-    rows = [f"{c}:{s}" for c, s in variants()]
+    rows = ["noise: key 1"] + [f"{c}:{s}" for c, s in variants()]
     data = np.array(
-        [[c["variants"][r]["relative_rmse"] or 0.0 for c in cases] for r in rows]
+        [[c["noise_key1"]["relative_rmse"] or 0.0 for c in cases]]
+        + [[c["variants"][r]["relative_rmse"] or 0.0 for c in cases] for r in rows[1:]]
     )
     floor = 1e-6
     shown = np.maximum(data, floor)
-    fig, ax = plt.subplots(figsize=(1.0 * len(cases) + 3, 0.42 * len(rows) + 1.8))
-    im = ax.imshow(shown, norm=LogNorm(vmin=floor, vmax=1.0), cmap="magma_r")
+    fig, ax = plt.subplots(figsize=(0.62 * len(cases) + 4.5, 0.36 * len(rows) + 2.2))
+    im = ax.imshow(
+        shown, norm=LogNorm(vmin=floor, vmax=1.0), cmap="magma_r", aspect="auto"
+    )
+    ax.axhline(0.5, color="white", lw=3)  # the noise row is no quantisation
     ax.set_xticks(range(len(cases)))
     ax.set_xticklabels(
         [f"{c['task']}\n{c['frame']}" for c in cases], rotation=45, ha="right"
@@ -310,9 +405,11 @@ def figure(results: dict, path: Path) -> None:
                 fontsize=6.5,
                 color="white" if shown[i, j] > 3e-3 else "black",
             )
-    fig.colorbar(im, ax=ax, label="RMSE / RMS of the float32 output", shrink=0.6)
+    fig.colorbar(im, ax=ax, label="RMSE / RMS of the float32 output", shrink=0.8)
     ax.set_title(
-        "Effect-output error of one quantised channel (rows) per effect and frame"
+        "Effect-output error with one G-buffer channel quantised (rows), per "
+        "effect and frame\n(top row: the effect's own noise, another random key)",
+        fontsize=10,
     )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -349,6 +446,12 @@ def main(argv=None) -> dict | None:
     parser.add_argument("--figure", type=Path, default=None)
     parser.add_argument("--measure-octahedral", action="store_true")
     parser.add_argument(
+        "--measure-encodings",
+        action="store_true",
+        help="depth errors per mode and bit depth, and per-field errors of the "
+        "layouts on committed frames; writes encodings.json to --out",
+    )
+    parser.add_argument(
         "--only", default=None, help="comma-separated task names (default: all)"
     )
     args = parser.parse_args(argv)
@@ -366,6 +469,20 @@ def main(argv=None) -> dict | None:
                 f"max {mx:.4g} deg, mean {mean:.4g} deg"
             )
         return None
+    if args.measure_encodings:
+        from ssfx.frames import read_frame
+
+        camera = read_frame(REFS / "mirror" / "frame_0000").camera
+        tables = {
+            "machine": _machine(),
+            "camera": {"near": float(camera.near), "far": float(camera.far)},
+            "depth_max_relative_error": depth_errors(camera),
+            "layouts": layout_errors(),
+        }
+        print(json.dumps(tables, indent=1))
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "encodings.json").write_text(json.dumps(tables, indent=1) + "\n")
+        return tables
     t0 = time.perf_counter()
     machine = _machine()
     only = set(args.only.split(",")) if args.only else None
