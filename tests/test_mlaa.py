@@ -192,6 +192,42 @@ def test_gradients_match_finite_differences_float64():
             assert moved > 1e-9, name
 
 
+def _bands_case(edges="both"):
+    img, gb = soft_scene(30, 14)
+    if edges == "color":  # a steep edge with colour contrast, no G-buffer
+        img, gb = jnp.asarray(halfplane(30, 14, 2.5, -4.0)), None
+    # search_steps 1: halo 1 + 3, bands of 6 rows from windows of 14 rows.
+    configs = [
+        MLAAConfig(search_steps=1, edges=edges, tile_rows=t) for t in (None, 6)
+    ]
+    return img, gb, None if gb is None else camera_of(gb), configs
+
+
+def test_row_bands_equal_the_whole_image():
+    """`tile_rows` bands (the last one overlapping) give the whole image's
+    output bit for bit."""
+    img, gb, _, configs = _bands_case("color")
+    whole, banded = (run(img, MLAAParams(), gb, c) for c in configs)
+    np.testing.assert_array_equal(np.asarray(whole), np.asarray(banded))
+    assert float(jnp.max(jnp.abs(whole - img))) > 1e-2  # MLAA did something
+
+
+@pytest.mark.slow  # two MLAA gradient compiles: 15-60 s
+def test_row_bands_gradient_equals_the_whole_image():
+    """...and the whole image's gradient up to float32 summation order."""
+    img, gb, cam, configs = _bands_case()
+    ct = jax.random.normal(jax.random.key(1), img.shape)
+    grads = []
+    for config in configs:
+
+        def loss(p, x, config=config):
+            return jnp.sum(ct * mlaa(gb, cam, x, p, config=config))
+
+        grads.append(jax.jit(jax.grad(loss, argnums=(0, 1)))(MLAAParams(), img))
+    for a, b in zip(jax.tree.leaves(grads[0]), jax.tree.leaves(grads[1]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
 def hostile(h, w):
     cam = tilted_camera(w, h)
     rng = np.random.default_rng(2)
@@ -272,6 +308,8 @@ def test_bad_input_is_named():
         MLAAConfig(search_steps=0)
     with raises_named("edges"):
         MLAAConfig(edges="luma")
+    with raises_named("tile_rows"):
+        MLAAConfig(tile_rows=0)
     with raises_named("params"):
         mlaa(gb, cam, img, {"color_threshold": 0.1})
     with raises_named("key"):

@@ -49,6 +49,7 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .._camera import Camera
@@ -82,14 +83,28 @@ class MLAAConfig(eqx.Module):
       `"both"` (an edge where either says so; the default, as the lecture
       proposes: geometry finds silhouettes between similar colours, colour
       finds shadow and texture edges).
+    - `tile_rows`: process the image in bands of this many output rows
+      (default 128), one after the other (`lax.map`), each from a window of
+      `tile_rows + 2 (search_steps + 3)` rows (every row a band's output
+      depends on), each checkpointed: reverse mode holds one band's
+      intermediates at a time instead of the whole image's. `None` processes
+      the whole image at once. The output is the same either way (the same
+      arithmetic on the same pixels; the tests check it bit for bit), the
+      gradient the same up to float32 summation order; the bands bound the
+      gradient's memory (1080p: 190 MiB in bands of 128 rows, 1.1 GiB whole,
+      docs/aa.md). Images with at most `tile_rows + 2 (search_steps + 3)`
+      rows are processed whole.
     """
 
     search_steps: int = eqx.field(static=True, default=8)
     edges: EdgeSource = eqx.field(static=True, default="both")
+    tile_rows: int | None = eqx.field(static=True, default=128)
 
     def __check_init__(self):
         check_int("search_steps", self.search_steps, minimum=1)
         check_choice("edges", self.edges, _EDGE_SOURCES)
+        if self.tile_rows is not None:
+            check_int("tile_rows", self.tile_rows, minimum=1)
 
     @classmethod
     def preset(
@@ -265,11 +280,11 @@ def edge_blend_weights(
 
         zero = jnp.zeros_like(top)
         (_, length, height), _ = jax.lax.scan(
-            step, (jnp.ones_like(top), zero, zero), jnp.arange(steps)
+            jax.checkpoint(step), (jnp.ones_like(top), zero, zero), jnp.arange(steps)
         )
         return length, height
 
-    sides = [walk(-1), walk(1)]
+    sides = [jax.checkpoint(walk, static_argnums=0)(-1), jax.checkpoint(walk, static_argnums=0)(1)]
     (dl, ha), (dr, hb) = sides
     a, b = -dl, 1.0 + dr
     m = 0.5 * (a + b)
@@ -353,6 +368,50 @@ def mlaa(
         optional_gbuffer=not geometric,
     )
     check_shape("color", image, (None, None, 3), "(height, width, 3)")
+    halo = config.search_steps + 3
+    tile = config.tile_rows
+    if tile is None or image.shape[0] <= tile + 2 * halo:
+        return _mlaa(gbuffer, camera, image, params, config)
+    return _row_bands(
+        lambda g, x: _mlaa(g, camera, x, params, config), gbuffer, image, tile, halo
+    )
+
+
+def _row_bands(fn, gbuffer, image, tile: int, halo: int):
+    """`fn(gbuffer, image)` computed in bands of `tile` output rows.
+
+    Band `i` covers output rows `[s_i, s_i + tile)`, `s_i = min(i tile, h -
+    tile)` (the last band overlaps the one before it instead of running off
+    the image), from the window of `tile + 2 halo` rows around it, moved
+    inside the image at its top and bottom. `fn` of a window equals `fn` of
+    the image on every row at least `halo` rows from a window edge that is
+    not an image edge, which is every row a band keeps.
+    """
+    h = image.shape[0]
+    win = tile + 2 * halo
+    n = -(-h // tile)
+    out_start = np.minimum(np.arange(n) * tile, h - tile)
+    win_start = np.clip(out_start - halo, 0, h - win)
+
+    def rows(x, start):
+        return jax.lax.dynamic_slice_in_dim(x, start, win, axis=0)
+
+    @jax.checkpoint
+    def band(starts):
+        w0, offset = starts
+        g = None if gbuffer is None else jax.tree.map(lambda x: rows(x, w0), gbuffer)
+        out = fn(g, rows(image, w0))
+        return jax.lax.dynamic_slice_in_dim(out, offset, tile, axis=0)
+
+    starts = (jnp.asarray(win_start), jnp.asarray(out_start - win_start))
+    bands = jax.lax.map(band, starts)  # (n, tile, w, 3)
+    full = bands[:-1].reshape((-1,) + bands.shape[2:])
+    last = bands[-1][(n - 1) * tile - out_start[-1] :]
+    return jnp.concatenate([full, last], axis=0)
+
+
+def _mlaa(gbuffer, camera, image, params, config):
+    """The three passes of `mlaa` on checked inputs."""
     top, left = detect_edges(gbuffer, image, params, edges=config.edges, camera=camera)
     up_h, down_h = edge_blend_weights(top, left, config.search_steps)
     up_v, down_v = (x.T for x in edge_blend_weights(left.T, top.T, config.search_steps))
