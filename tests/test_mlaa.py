@@ -197,9 +197,7 @@ def _bands_case(edges="both"):
     if edges == "color":  # a steep edge with colour contrast, no G-buffer
         img, gb = jnp.asarray(halfplane(30, 14, 2.5, -4.0)), None
     # search_steps 1: halo 1 + 3, bands of 6 rows from windows of 14 rows.
-    configs = [
-        MLAAConfig(search_steps=1, edges=edges, tile_rows=t) for t in (None, 6)
-    ]
+    configs = [MLAAConfig(search_steps=1, edges=edges, tile_rows=t) for t in (None, 6)]
     return img, gb, None if gb is None else camera_of(gb), configs
 
 

@@ -284,8 +284,9 @@ def edge_blend_weights(
         )
         return length, height
 
-    sides = [jax.checkpoint(walk, static_argnums=0)(-1), jax.checkpoint(walk, static_argnums=0)(1)]
-    (dl, ha), (dr, hb) = sides
+    # Checkpointed walks: reverse mode keeps their inputs, not their steps.
+    walk = jax.checkpoint(walk, static_argnums=0)
+    (dl, ha), (dr, hb) = walk(-1), walk(1)
     a, b = -dl, 1.0 + dr
     m = 0.5 * (a + b)
     left_half = _half_area(ha, m, a, left=True)
