@@ -11,19 +11,41 @@ pixels. `circle_of_confusion` returns it signed: negative in front of the focus
 plane (the near field), positive behind it (the far field); sky (`z = inf`)
 gets the far limit `A f_px / F`, never `nan`.
 
-The blur is a *scatter-as-gather* over every integer pixel offset of the
-square of half-width `max_radius_px + 1` (those beyond that distance weigh 0),
-so it has no noise and no sampling
-pattern (`key` is accepted for the library's uniform signature and unused).
-Tap `q` at distance `r` from pixel `p` spreads its colour uniformly over its
-own disk; `p` receives it with weight
+The blur is a *scatter-as-gather*. Tap `q` at distance `r` from pixel `p`
+spreads its colour uniformly over its own disk; `p` receives it with weight
 
     w(p, q) = cov(r, c_eff) / area(c_q),
     cov(r, c) = clip((c - r) / edge_px + 1/2, 0, 1),
 
-where `area(c) = sum over offsets d of cov(|d|, c)` makes each tap's weights sum
-to 1 (energy conservation, exact on the discrete grid), and `edge_px` is the
-width of the disk's anti-aliased rim (the bokeh is a disk with a linear rim).
+where `area(c)` is the area the disk covers (each tap's weights sum to 1:
+energy conservation), and `edge_px` is the width of the disk's anti-aliased
+rim (the bokeh is a disk with a linear rim). Two samplings of the taps
+(`DoFConfig(taps=...)`):
+
+- *Bounded taps* (`taps=48`, the default): the pixel itself (read exactly,
+  standing for the disk of area 1 around it, radius `1/sqrt(pi)`) and a fixed
+  golden-angle (Vogel) spiral of `taps` bilinear taps over the annulus beyond
+  it, scaled to the radius `R = max(|CoC|) + edge_px / 2` (the dilated tile
+  maximum of Jimenez 2014, with the frame as its one tile: every tap whose
+  disk reaches a pixel lies within `R` of it). Tap `i` sits at
+  `r_i^2 = r_0^2 + (R^2 - r_0^2) ((i + 1/2) / n)^(3/2)` (denser near the
+  centre than equal-area, for the many pixels whose CoC is far below `R`) and
+  stands for its share `a_i pi (R^2 - r_0^2)` of the annulus, so its weight is
+  `a_i pi (R^2 - r_0^2) cov(r_i, c_eff) / area(c_q)` with the continuous
+  `area(c) = cov(0, c) + integral_{r_0}^inf cov(r, c) 2 pi r dr` (closed form):
+  the same split of the disk as the taps. The cost is `taps` reads per pixel
+  whatever the CoC. The pattern has one scale per frame, not one per tile: on
+  XLA:CPU a read at a per-tile offset is a gather at ~25 ns per element, and
+  48 taps read per 8x8 tile took 2.2 s at 512x512 (slower than the dense
+  gather, 1.3-1.7 s in the same loaded hour), where one offset per tap is two
+  dynamic slices.
+- *Exact* (`taps=None`): every integer pixel offset of the square of
+  half-width `max_radius_px + 1` (those beyond weigh 0), `area(c)` the
+  discrete sum of `cov` over the offsets (exact on the grid); its cost grows
+  with the square of `max_radius_px` (361 taps at 8).
+
+Neither has noise (a fixed pattern, no random numbers: `key` is accepted for
+the library's uniform signature and unused).
 The depth-aware part follows Scheuermann 2004: a tap *behind* `p` spreads
 over `p` with `p`'s own circle of confusion, not its own,
 
@@ -50,8 +72,10 @@ never empty):
     out = near_sum / max(near_weight, 1) + (1 - alpha) * far_sum / far_weight
 
 Properties that the tests check: a constant image stays constant; a pixel on
-the focus plane with nothing in front of it is unchanged; `A = 0` is the
-identity; the output is continuous and piecewise smooth in `A`, `F`, the
+the focus plane with nothing in front of it is unchanged and `A = 0` is the
+identity (for the bounded taps when `edge_px <= 2 / sqrt(pi)`, about 1.13: a
+wider rim reaches sub-pixel taps, where the exact gather has none before
+distance 1); the output is continuous and piecewise smooth in `A`, `F`, the
 blend parameters and the colour (the rim and the near/far ramp are linear
 clips), with gradient 0 in `A` and `F` where the CoC is clamped at
 `max_radius_px`.
@@ -74,9 +98,13 @@ large radii at the cost of `1/k^2` of the taps.
     - M. Potmesil and I. Chakravarty, *A Lens and Aperture Camera Model for
       Synthetic Image Generation*, SIGGRAPH 1981 (the thin-lens circle of
       confusion).
+    - H. Vogel, *A better way to construct the sunflower head*, Mathematical
+      Biosciences 44, 1979 (the golden-angle spiral).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -95,6 +123,15 @@ from .._params import Params, param
 #: than 2 on the committed reference (docs/dof.md), so no larger factor.
 DOWNSAMPLE_FACTORS = (1, 2, 4)
 
+#: The fewest spiral taps `DoFConfig(taps=...)` accepts: below 8 the spiral
+#: does not go once around the disk (8 taps turn 7 golden angles, 2.5 turns).
+MIN_TAPS = 8
+
+#: The default tap count: 48 taps had 6% lower MAE than the exact gather on
+#: the committed 64x48 thin-lens reference (32: 5% lower; 64: 7%; measured by
+#: `python -m tests.test_dof_references`); Jimenez 2014 gathers 49.
+DEFAULT_TAPS = 48
+
 
 class DoFConfig(eqx.Module):
     """Static settings of `dof` (changing one recompiles).
@@ -109,15 +146,25 @@ class DoFConfig(eqx.Module):
     - `downsample`: 1 (full resolution), 2 or 4: the pre-filtered variant
       gathers on a `downsample x downsample` box-filtered image, reaching
       `downsample * max_radius_px` full-resolution pixels.
+    - `taps`: the sampling of the gather. An integer `>= 8` (default 48): a
+      golden-angle spiral of that many bilinear taps per pixel, scaled to the
+      frame's largest CoC (cost independent of `max_radius_px`). `None`: the
+      exact dense gather over every integer offset within
+      `max_radius_px + 1` (no tap pattern; cost `(2 max_radius_px + 3)^2`).
+      48 taps have lower error than the exact gather on the committed
+      thin-lens reference (docs/dof.md).
     """
 
     max_radius_px: int = eqx.field(static=True, default=8)
     downsample: int = eqx.field(static=True, default=1)
+    taps: int | None = eqx.field(static=True, default=DEFAULT_TAPS)
 
     def __check_init__(self):
         check_int("max_radius_px", self.max_radius_px, minimum=1)
         check_int("downsample", self.downsample, minimum=1)
         check_choice("downsample", self.downsample, DOWNSAMPLE_FACTORS)
+        if self.taps is not None:
+            check_int("taps", self.taps, minimum=MIN_TAPS)
 
 
 class DoFParams(Params):
@@ -312,6 +359,190 @@ def _gather(
     return out, alpha
 
 
+# -- the bounded-tap gather --------------------------------------------------------
+
+#: Radius of the disk of area one pixel, `1 / sqrt(pi)`: the centre tap (the
+#: pixel itself, read exactly) stands for that disk and the spiral covers the
+#: annulus beyond it, so no area is counted twice and, at `A = 0`, no spiral
+#: tap weighs anything for `edge_px <= 2 / sqrt(pi)` (the identity, exactly).
+CENTRE_RADIUS_PX = float(1.0 / np.sqrt(np.pi))
+
+#: The golden angle, radians: successive spiral taps turn by it (Vogel 1979).
+_GOLDEN_ANGLE = float(np.pi * (3.0 - np.sqrt(5.0)))
+
+#: Radial exponent of the spiral: tap `i` of `n` sits at the fraction
+#: `((i + 1/2) / n) ** SPIRAL_EXPONENT` of the pattern's radius (past the
+#: centre disk). 1/2 is equal-area (Vogel); 1 puts the taps uniformly in
+#: radius, denser at the centre, where the many pixels with a small CoC
+#: read (the pattern is scaled by the frame's largest CoC).
+SPIRAL_EXPONENT = 0.75
+
+#: Taps per checkpointed group of the bounded-tap gather's scan.
+_GROUP = 8
+
+
+def _spiral(taps: int) -> tuple[np.ndarray, ...]:
+    """The tap pattern: unit directions `(cos, sin)` (golden-angle turns),
+    the fraction `u_i` of the annulus's squared-radius span at each tap and the
+    fraction `a_i` of the annulus's area each tap stands for (they sum to 1)."""
+    i = np.arange(taps, dtype=np.float64)
+    theta = i * _GOLDEN_ANGLE
+    power = 2.0 * SPIRAL_EXPONENT  # of the radius fraction, for r^2
+    u = ((i + 0.5) / taps) ** power
+    bounds = (np.arange(taps + 1, dtype=np.float64) / taps) ** power
+    return np.cos(theta), np.sin(theta), u, np.diff(bounds)
+
+
+def _disk_moment(r, c, edge):
+    """`integral_0^r cov(s, c) 2 pi s ds`: the area that the linear-rim disk of
+    radius `c` covers within distance `r` of its centre (closed form)."""
+    full = jnp.maximum(c - 0.5 * edge, 0.0)  # cov = 1 up to here
+    end = c + 0.5 * edge  # cov = 0 beyond
+    level = c / edge + 0.5  # cov(s) = level - s / edge on the rim
+    t1 = jnp.minimum(r, full)
+    t2 = jnp.clip(r, full, end)
+    rim = level * (t2 * t2 - full * full) - (t2**3 - full**3) * (2.0 / 3.0) / edge
+    return np.pi * (t1 * t1 + rim)
+
+
+def _tap_area(c, edge):
+    """`area(c)` of the bounded-tap gather: the centre pixel (area 1, coverage
+    `cov(0, c)`) plus the disk's coverage of the annulus beyond
+    `CENTRE_RADIUS_PX`: the split of the disk that the taps sample, so that a
+    tap's light spread over its receivers sums to 1."""
+    outer = _disk_moment(c + 0.5 * edge, c, edge) - _disk_moment(
+        CENTRE_RADIUS_PX, c, edge
+    )
+    return _coverage(0.0, c, edge) + outer
+
+
+def _tap_gather(
+    color: Array,  # (C, h, w)
+    inv_z: Array,  # (h, w), 0 at sky
+    coc_of: Callable[[Array], Array],  # inverse depth -> signed clamped CoC
+    params: DoFParams,
+    max_radius_px: int,
+    taps: int,
+) -> tuple[Array, Array]:
+    """The near/far scatter-as-gather of `_gather` with a spiral of `taps`
+    bilinear taps per pixel (see the module docstring).
+
+    **Returns:** the blurred `(C, h, w)` image and the near field's coverage
+    `alpha` `(h, w)`.
+    """
+    dtype = color.dtype
+    n_ch, h, w = color.shape
+    edge = params.edge_px.astype(dtype)
+    softness = params.depth_softness.astype(dtype)
+    transition = params.near_transition_px.astype(dtype)
+
+    coc = coc_of(inv_z)
+    c_abs = jnp.abs(coc)
+    inv_area = 1.0 / _tap_area(c_abs, edge)  # >= cov(0, c) > 0
+    near = jnp.clip(0.5 - coc / transition, 0.0, 1.0)
+
+    # The pattern's radius: every tap q whose disk reaches p lies within
+    # max(c_p, c_q) + edge / 2 of p, so the frame's largest CoC plus the rim
+    # (the dilated tile maximum with the frame as its one tile; see the
+    # module docstring for why not smaller tiles).
+    radius = jnp.maximum(jnp.max(c_abs) + 0.5 * edge, CENTRE_RADIUS_PX)
+    r0_sq = CENTRE_RADIUS_PX**2
+    annulus = np.pi * (radius * radius - r0_sq)
+
+    # Sources: colour and inverse depth edge-extended (a bilinear tap on the
+    # border reads the border) and a validity channel that is 0 off the
+    # image, so that off-image taps are dropped as in the dense gather. One
+    # pixel more than the reach, for the bilinear neighbour.
+    pad = max_radius_px + 3
+    pads = ((0, 0), (pad, pad), (pad, pad))
+    src = jnp.concatenate(
+        [
+            jnp.pad(jnp.concatenate([color, inv_z[None]]), pads, mode="edge"),
+            jnp.pad(jnp.ones((1, h, w), dtype), pads),
+        ]
+    )
+
+    def fetch(x):
+        """Tap `x`'s bilinear read of the sources, `(C + 2, h, w)`."""
+        cos_i, sin_i, u_i, _ = x
+        r = jnp.sqrt(r0_sq + (radius * radius - r0_sq) * u_i)
+        dy, dx = r * sin_i, r * cos_i
+        fy, fx = jnp.floor(dy), jnp.floor(dx)
+        wy, wx = dy - fy, dx - fx
+        y0 = pad + fy.astype(jnp.int32)
+        x0 = pad + fx.astype(jnp.int32)
+        # Lerp full-width rows in y, then slice and lerp in x (four 2-D
+        # dynamic slices, or slices of one block, were 2.5-40x slower).
+        r_a = jax.lax.dynamic_slice_in_dim(src, y0, h, axis=1)
+        r_b = jax.lax.dynamic_slice_in_dim(src, y0 + 1, h, axis=1)
+        rows = r_a + wy * (r_b - r_a)
+        q_a = jax.lax.dynamic_slice_in_dim(rows, x0, w, axis=2)
+        q_b = jax.lax.dynamic_slice_in_dim(rows, x0 + 1, w, axis=2)
+        return q_a + wx * (q_b - q_a)
+
+    def weigh(q, x):
+        """Tap `x`'s near and far weights at every pixel, from its read `q`."""
+        _, _, u_i, a_i = x
+        r = jnp.sqrt(r0_sq + (radius * radius - r0_sq) * u_i)
+        inv_q, valid_q = q[n_ch], q[n_ch + 1]
+        coc_q = coc_of(inv_q)
+        c_q = jnp.abs(coc_q)
+        # Tap i stands for the area a_i * annulus of the pattern's disk.
+        ia_q = (valid_q * (a_i * annulus)) / _tap_area(c_q, edge)
+        n_q = jnp.clip(0.5 - coc_q / transition, 0.0, 1.0)
+        den = jnp.maximum(inv_z, inv_q)
+        dz = (inv_z - inv_q) / jnp.where(den > 0, den, 1.0)
+        behind = jax.nn.sigmoid(dz / softness)
+        c_near = c_q - behind * jnp.maximum(c_q - c_abs, 0.0)
+        c_far = c_q + behind * (c_abs - c_q)
+        wn = _coverage(r, c_near, edge) * ia_q * n_q
+        wf = _coverage(r, c_far, edge) * ia_q * (1.0 - n_q)
+        return wn, wf, q[:n_ch]
+
+    # Software-pipelined, three taps in flight: step s adds the weights of
+    # tap s - 2, weighs the read of tap s - 1 and reads tap s. What crosses a
+    # step is a buffer; in one step, XLA:CPU fused the bilinear read and the
+    # weights into each of the eight loops that use them and recomputed them
+    # there (the forward pass took 2.2x longer, measured at 512x512).
+    def step(carry, xs):
+        (near_col, near_w, far_col, far_w), q_prev, (wn, wf, col) = carry
+        x_prev, x = xs
+        acc = (near_col + wn * col, near_w + wn, far_col + wf * col, far_w + wf)
+        return (acc, fetch(x), weigh(q_prev, x_prev)), None
+
+    # Nested scans, both checkpointed: the gradient stores the carries of
+    # `_GROUP` steps and of the groups, not of every step.
+    @jax.checkpoint
+    def group(carry, xs):
+        return jax.lax.scan(jax.checkpoint(step), carry, xs)[0], None
+
+    # The centre tap: p itself, read exactly, in both fields as offset 0 of
+    # the dense gather, plus the far-field share that keeps the far field
+    # non-empty (so its far weight is cov(0, c) / area(c) > 0).
+    self_w = _coverage(0.0, c_abs, edge) * inv_area
+    self_n = self_w * near
+    init = (self_n * color, self_n, self_w * color, self_w)
+    # Taps 0..n-1, then empty ones (area 0) to drain the pipeline and fill the
+    # last group.
+    steps = -(-(taps + 2) // _GROUP) * _GROUP
+    pattern = [np.zeros(steps + 1) for _ in range(4)]
+    for p, a in zip(pattern, _spiral(taps), strict=True):
+        p[1 : taps + 1] = a
+    pattern = [jnp.asarray(p.reshape(-1), dtype) for p in pattern]
+    xs = (
+        tuple(p[:steps].reshape(-1, _GROUP) for p in pattern),  # to weigh
+        tuple(p[1:].reshape(-1, _GROUP) for p in pattern),  # to read
+    )
+    zeros = jnp.zeros_like(inv_z)
+    empty = jnp.zeros((n_ch + 2, h, w), dtype)
+    carry = (init, empty, (zeros, zeros, jnp.zeros_like(color)))
+    (near_col, near_w, far_col, far_w), _, _ = jax.lax.scan(group, carry, xs)[0]
+    far = far_col / far_w
+    alpha = jnp.minimum(near_w, 1.0)
+    out = near_col / jnp.maximum(near_w, 1.0) + (1.0 - alpha) * far
+    return out, alpha
+
+
 def _box_down(x: Array, k: int) -> Array:
     """Mean over `k x k` blocks of the two trailing axes (edge-padded)."""
     h, w = x.shape[-2:]
@@ -362,7 +593,7 @@ def dof(
     - `color`: the pinhole render, `(h, w, c)` linear radiance (any channel
       count), the G-buffer's size.
     - `params`: `DoFParams`, the lens and the blend parameters.
-    - `config`: `DoFConfig`, the gather's radius and mip level.
+    - `config`: `DoFConfig`, the gather's radius, mip level and sampling.
     - `key`: accepted for the library's uniform signature; the gather is
       deterministic and does not use it.
 
@@ -386,14 +617,20 @@ def dof(
     planar = jnp.moveaxis(color, -1, 0)  # (C, h, w): image axes stay minor
     k = config.downsample
     radius = float(config.max_radius_px)
+
+    def coc_of(inv):  # the signed CoC in pixels of the gather's resolution
+        return jnp.clip(_signed_coc(inv, camera, params) / k, -radius, radius)
+
+    def gather(col, inv):
+        if config.taps is None:
+            return _gather(col, inv, coc_of(inv), params, config.max_radius_px)
+        return _tap_gather(col, inv, coc_of, params, config.max_radius_px, config.taps)
+
     if k == 1:
-        coc = jnp.clip(coc, -radius, radius)
-        out, _ = _gather(planar, inv_z, coc, params, config.max_radius_px)
+        out, _ = gather(planar, inv_z)
     else:
-        low_color = _box_down(planar, k)
-        low_inv_z = _box_down(inv_z, k)
-        low_coc = jnp.clip(_signed_coc(low_inv_z, camera, params) / k, -radius, radius)
-        low, _ = _gather(low_color, low_inv_z, low_coc, params, config.max_radius_px)
+        low_coc = coc_of(_box_down(inv_z, k))
+        low, _ = gather(_box_down(planar, k), _box_down(inv_z, k))
         blurred = _up(low, k, color.shape[:2])
         # Where the low-resolution blur replaces the sharp image: the pixel's
         # own CoC, or that of near-field neighbours that scatter over it (a
@@ -408,7 +645,10 @@ def dof(
 
 
 __all__ = [
+    "CENTRE_RADIUS_PX",
+    "DEFAULT_TAPS",
     "DOWNSAMPLE_FACTORS",
+    "MIN_TAPS",
     "DoFConfig",
     "DoFParams",
     "circle_of_confusion",
