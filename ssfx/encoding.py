@@ -713,7 +713,7 @@ class GBufferLayout:
             "geo_normal": f"octahedral, 2 x {self.geo_normal_bits} bits",
         }
         lines = ["| word | bits | field | encoding |", "|---|---|---|---|"]
-        for s in self.slots:
+        for s in sorted(self.slots, key=lambda s: (s.word, s.offset)):
             lines.append(
                 f"| {s.word} | {s.offset}-{s.offset + s.bits - 1} | `{s.field}` "
                 f"| {enc[s.field]} |"

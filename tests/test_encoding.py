@@ -86,26 +86,125 @@ def _normal_sample():
     return np.concatenate(list(blocks.values())).astype(np.float32), slices
 
 
+def _depth_sample(camera):
+    """Depths from `near` to `far` (then 1 and 1000), and sky values last."""
+    near, far = float(camera.near), float(camera.far)
+    z = np.concatenate([np.geomspace(near, far, 4001), [near, far, 1.0, 1000.0]])
+    sky = np.array([np.inf, np.nan, 0.0, -1.0, 1e-30, 1e30])
+    return np.concatenate([z, sky]).astype(np.float32), len(z)
+
+
+def _hostile(gb):
+    """The frame with a zero normal and a NaN roughness at its first covered
+    pixel (numpy only: no compile)."""
+    cov = np.asarray(gb.coverage) > 0
+    row, col = np.argwhere(cov)[0]
+    normal = np.asarray(gb.normal).copy()
+    normal[row, col] = 0.0
+    rough = np.asarray(gb.roughness).copy()
+    rough[row, col] = np.nan
+    hostile = type(gb)(**{**vars(gb), "normal": normal, "roughness": rough})
+    return hostile, (row, col)
+
+
+def _colour_sample():
+    x = np.linspace(0, 1, 5001, dtype=np.float32)
+    return {
+        "points": np.float32([0.0, 0.0031308, 0.5, 1.0]),
+        "c": np.linspace(0, 1, 101, dtype=np.float32),
+        "x": x,
+        "codes": np.arange(256, dtype=np.uint32),
+        "r": np.concatenate([x, [np.nan, -0.5, 2.0]]).astype(np.float32),
+    }
+
+
 @pytest.fixture(scope="module", params=TIERS)
-def normals(request):
-    """`(sample, slices, {(bits, precise): decoded})`."""
-    v, slices = _normal_sample()
+def computed(frame, request):
+    """Every round trip the tests check, in one jitted call (one compile: the
+    file's run time is its compiles)."""
+    gb, camera = frame
     if request.param == "quick":
-        keys = QUICK_NORMALS
+        normal_keys, depth_keys, names = QUICK_NORMALS, QUICK_DEPTHS, ("compact",)
     else:
-        keys = tuple((b, p) for b in (2, *NORMAL_BITS) for p in (False, True))
+        normal_keys = tuple((b, p) for b in (2, *NORMAL_BITS) for p in (False, True))
+        depth_keys = tuple((m, b) for m in enc.DEPTH_MODES for b in (16, 24, 32))
+        names = tuple(enc.LAYOUTS)
+    v, slices = _normal_sample()
+    z, n_finite = _depth_sample(camera)
+    hostile, pixel = _hostile(gb)
+    colour = _colour_sample()
 
     @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
-    def round_trips(v):
-        return {
-            (b, p): enc.decode_octahedral(
-                enc.encode_octahedral(v, bits=b, precise=p), bits=b
+    def run(v, z, gb, hostile, camera, colour):
+        out = {"normals": {}, "depths": {}, "packed": {}}
+        for b, p in normal_keys:
+            code = enc.encode_octahedral(v, bits=b, precise=p)
+            out["normals"][(b, p)] = enc.decode_octahedral(code, bits=b)
+        for mode, bits in depth_keys:
+            code = enc.encode_depth(z, camera, mode=mode, bits=bits)
+            out["depths"][(mode, bits)] = (
+                enc.decode_depth(code, camera, mode=mode, bits=bits),
+                enc.depth_error_bound(z, camera, mode=mode, bits=bits),
             )
-            for b, p in keys
+        for name in names:
+            layout = enc.LAYOUTS[name]
+            words = enc.pack_gbuffer(gb, camera, layout=name)
+            bound = enc.depth_error_bound(
+                gb.view_z, camera, mode=layout.depth_mode, bits=layout.depth_bits
+            )
+            unpacked = enc.unpack_gbuffer(words, camera, layout=name)
+            out["packed"][name] = (words, unpacked, bound)
+        sky = gb.sky_for(camera)
+        out["packed"]["rebuilt"] = camera.position_from_view_z(
+            jnp.where(sky, 1.0, gb.view_z)
+        )
+        out["packed"]["at_1"] = camera.position_from_view_z(jnp.ones(camera.shape))
+        out["packed"]["origin"] = camera.origin
+        out["packed"]["srgb_bound"] = enc.srgb_error_bound(gb.albedo)
+        out["packed"]["sky"] = sky
+        out["hostile"] = enc.unpack_gbuffer(
+            enc.pack_gbuffer(hostile, camera, layout="compact"),
+            camera,
+            layout="compact",
+        )
+        out["forward"] = camera.forward
+        out["colour"] = {
+            "curve": enc.srgb_from_linear(colour["points"]),
+            "curve_rt": enc.srgb_from_linear(enc.linear_from_srgb(colour["c"])),
+            "srgb": enc.decode_srgb(enc.encode_srgb(colour["x"])),
+            "bound": enc.srgb_error_bound(colour["x"]),
+            "codes": enc.encode_srgb(enc.decode_srgb(colour["codes"])),
+            "unorm": enc.decode_unorm(enc.encode_unorm(colour["r"])),
         }
+        return out
 
-    out = {k: np.asarray(a) for k, a in round_trips(v).items()}
-    return v, slices, out
+    out = jax.tree.map(np.asarray, run(v, z, gb, hostile, camera, colour))
+    out["normal_sample"] = (v, slices)
+    out["depth_sample"] = (z, n_finite)
+    out["colour_sample"] = colour
+    out["names"] = names
+    out["pixel"] = pixel
+    return out
+
+
+@pytest.fixture(scope="module")
+def normals(computed):
+    """`(sample, slices, {(bits, precise): decoded})`."""
+    v, slices = computed["normal_sample"]
+    return v, slices, computed["normals"]
+
+
+@pytest.fixture(scope="module")
+def depths(computed):
+    """`(z, n_finite, {(mode, bits): (decoded, bound)})` on the mirror
+    frame's camera (near 0.01, far 10000); `z[n_finite:]` is sky."""
+    z, n = computed["depth_sample"]
+    return z, n, computed["depths"]
+
+
+@pytest.fixture(scope="module")
+def packed(computed):
+    return computed["names"], computed["packed"]
 
 
 # -- normals -------------------------------------------------------------------------
@@ -154,37 +253,6 @@ def test_zero_and_nonfinite_vectors_encode_as_plus_z(normals):
 # -- depth ---------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module", params=TIERS)
-def depths(frame, request):
-    """`(z, n_finite, {(mode, bits): (decoded, bound)})` on the mirror
-    frame's camera (near 0.01, far 10000); the last values of `z` are sky."""
-    _, camera = frame
-    near, far = float(camera.near), float(camera.far)
-    z = np.geomspace(near, far, 4001)
-    z = np.concatenate([z, [near, far, 1.0, 1000.0]])
-    sky = np.array([np.inf, np.nan, 0.0, -1.0, 1e-30, 1e30])
-    z = np.concatenate([z, sky]).astype(np.float32)
-
-    if request.param == "quick":
-        keys = QUICK_DEPTHS
-    else:
-        keys = tuple((m, b) for m in enc.DEPTH_MODES for b in (16, 24, 32))
-
-    @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
-    def round_trips(z, camera):
-        out = {}
-        for mode, bits in keys:
-            code = enc.encode_depth(z, camera, mode=mode, bits=bits)
-            out[(mode, bits)] = (
-                enc.decode_depth(code, camera, mode=mode, bits=bits),
-                enc.depth_error_bound(z, camera, mode=mode, bits=bits),
-            )
-        return out
-
-    out = jax.tree.map(np.asarray, round_trips(z, camera))
-    return z, len(z) - len(sky), out
-
-
 def test_depth_round_trips_within_the_stated_bound_and_sky_stays_sky(depths):
     z, n, out = depths
     for key, (decoded, bound) in out.items():
@@ -212,25 +280,9 @@ def test_depth_error_shapes_linear_absolute_reversed_float_relative(depths, fram
 # -- colour, roughness, ids ------------------------------------------------------------
 
 
-@functools.partial(jax.jit, compiler_options=FAST_COMPILE)
-def _colour_round_trips(points, c, x, codes, r):
-    return {
-        "curve": enc.srgb_from_linear(points),
-        "curve_rt": enc.srgb_from_linear(enc.linear_from_srgb(c)),
-        "srgb": enc.decode_srgb(enc.encode_srgb(x)),
-        "bound": enc.srgb_error_bound(x),
-        "codes": enc.encode_srgb(enc.decode_srgb(codes)),
-        "unorm": enc.decode_unorm(enc.encode_unorm(r)),
-    }
-
-
-def test_srgb_albedo_and_unorm_roughness_within_their_stated_errors():
-    points = np.float32([0.0, 0.0031308, 0.5, 1.0])
-    c = np.linspace(0, 1, 101, dtype=np.float32)
-    x = np.linspace(0, 1, 5001, dtype=np.float32)
-    codes = np.arange(256, dtype=np.uint32)
-    r = np.concatenate([x, [np.nan, -0.5, 2.0]]).astype(np.float32)
-    out = jax.tree.map(np.asarray, _colour_round_trips(points, c, x, codes, r))
+def test_srgb_albedo_and_unorm_roughness_within_their_stated_errors(computed):
+    out, x = computed["colour"], computed["colour_sample"]["x"]
+    c, codes = computed["colour_sample"]["c"], computed["colour_sample"]["codes"]
     # IEC 61966-2-1: the segments meet at 0.0031308 -> 0.04045; 0.5 -> 0.735357
     np.testing.assert_allclose(out["curve"], [0.0, 0.04045, 0.735357, 1.0], atol=2e-5)
     np.testing.assert_allclose(out["curve_rt"], c, atol=2e-6)
@@ -255,7 +307,7 @@ def test_material_ids_round_trip_exactly_and_overflow_is_named():
         enc.encode_material_id(np.float32([1.0]), id_bits=8)
     traced = jax.jit(lambda i: enc.encode_material_id(i, id_bits=4))
     np.testing.assert_array_equal(traced(np.int32([3, 15])), [3, 15])
-    with pytest.raises(Exception, match="material_id"):
+    with pytest.raises(RuntimeError, match="material_id"):
         jax.block_until_ready(traced(np.int32([16])))
 
 
@@ -311,32 +363,6 @@ def test_layouts_place_fields_without_overlap():
         assert f"`{layout.slots[0].field}`" in layout.table()
 
 
-@functools.partial(jax.jit, static_argnums=2, compiler_options=FAST_COMPILE)
-def _packed_round_trips(gbuffer, camera, names):
-    """`{layout: (words, unpacked, depth bound)}` for the named layouts, and
-    the pixel rays' positions at the stored depth and at depth 1 (one compile)."""
-    out = {}
-    for name in names:
-        layout = enc.LAYOUTS[name]
-        words = enc.pack_gbuffer(gbuffer, camera, layout=name)
-        bound = enc.depth_error_bound(
-            gbuffer.view_z, camera, mode=layout.depth_mode, bits=layout.depth_bits
-        )
-        out[name] = (words, enc.unpack_gbuffer(words, camera, layout=name), bound)
-    sky = gbuffer.sky_for(camera)
-    out["rebuilt"] = camera.position_from_view_z(jnp.where(sky, 1.0, gbuffer.view_z))
-    out["at_1"] = camera.position_from_view_z(jnp.ones(camera.shape))
-    out["srgb_bound"] = enc.srgb_error_bound(gbuffer.albedo)
-    out["sky"] = sky
-    return out
-
-
-@pytest.fixture(scope="module", params=TIERS)
-def packed(frame, request):
-    names = ("compact",) if request.param == "quick" else tuple(enc.LAYOUTS)
-    return names, jax.tree.map(np.asarray, _packed_round_trips(*frame, names))
-
-
 def test_pack_unpack_of_a_committed_frame_within_each_fields_error(frame, packed):
     names, packed = packed
     for name in names:
@@ -372,43 +398,34 @@ def _check_unpacked(frame, packed, name):
     # positions: the depth error along the pixel ray (|ray| per unit z), plus
     # how far the stored position lies from the pixel-centre ray
     off_ray = np.linalg.norm(packed["rebuilt"] - g.position, axis=-1)[cov]
-    per_z = np.linalg.norm(packed["at_1"] - np.asarray(camera.origin), axis=-1)
+    per_z = np.linalg.norm(packed["at_1"] - packed["origin"], axis=-1)
     err_p = np.linalg.norm(out.position - g.position, axis=-1)[cov]
     assert np.all(err_p <= off_ray + per_z[cov] * bound[cov] + 1e-6)
     assert off_ray.max() < 1e-5 * g.view_z[cov].max()
 
 
-def _hostile(gb, camera):
-    """The frame with a zero normal and a NaN roughness at one covered pixel."""
-    cov = ~np.asarray(gb.sky_for(camera))
-    row, col = np.argwhere(cov)[0]
-    normal = np.asarray(gb.normal).copy()
-    normal[row, col] = 0.0
-    rough = np.asarray(gb.roughness).copy()
-    rough[row, col] = np.nan
-    return type(gb)(**{**vars(gb), "normal": normal, "roughness": rough}), row, col
-
-
-def test_missing_normals_are_stored_facing_the_camera_nan_roughness_rough(frame):
-    gb, camera = frame
-    hostile, row, col = _hostile(gb, camera)
-    _, out, _ = _packed_round_trips(hostile, camera, ("compact",))["compact"]
+def test_missing_normals_are_stored_facing_the_camera_nan_roughness_rough(computed):
+    out, (row, col) = computed["hostile"], computed["pixel"]
     assert float(out.roughness[row, col]) == 1.0
-    facing = _angle(out.normal[row, col], -np.asarray(camera.forward))
+    facing = _angle(out.normal[row, col], -computed["forward"])
     assert float(facing) <= enc.OCTAHEDRAL_MAX_ERROR_DEG[(16, False)]
 
 
 @pytest.mark.slow  # eager packing compiles every operation on its own: ~10 s
 def test_pack_unpack_jit_equals_eager(frame):
     gb, camera = frame
-    hostile, _, _ = _hostile(gb, camera)
-    jitted = _packed_round_trips(hostile, camera, tuple(enc.LAYOUTS))
+    hostile, _ = _hostile(gb)
+
+    @functools.partial(jax.jit, static_argnums=2)
+    def jitted(g, c, name):
+        words = enc.pack_gbuffer(g, c, layout=name)
+        return words, enc.unpack_gbuffer(words, c, layout=name)
+
     for name in enc.LAYOUTS:
         words = enc.pack_gbuffer(hostile, camera, layout=name)
-        np.testing.assert_array_equal(words, jitted[name][0])
+        jit_words, jit_out = jitted(hostile, camera, name)
+        np.testing.assert_array_equal(words, jit_words)
         eager = enc.unpack_gbuffer(words, camera, layout=name)
         assert enc.angle_deg(eager.normal, hostile.normal).shape == camera.shape
-        for a, b in zip(
-            jax.tree.leaves(eager), jax.tree.leaves(jitted[name][1]), strict=True
-        ):
+        for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jit_out), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
