@@ -109,6 +109,20 @@ _NEAR_MARGIN = 1.01
 _MIN_SEGMENT_PX = 1e-3
 
 
+#: A step's weight `w` carries a gradient when `T w (1 - w)` (`T` the
+#: transmittance in front of it) exceeds this: the derivative of the hit mass
+#: through the step is at most `T w (1 - w) / hit_softness` times that of
+#: its soft-test argument, so the steps left out change it by less than
+#: 1e-7 / hit_softness per unit.
+_GRADIENT_WEIGHT = 1e-7
+
+#: The secant step's derivative is dropped (its value kept) where the
+#: inverse-depth gap across the bracket is below this fraction of the ray's
+#: inverse depth: a grazing crossing, whose derivative ~ 1 / gap would be
+#: float32 noise.
+_MIN_SECANT_GAP = 1e-6
+
+
 #: Width of the fade below `SSRParams.roughness_cutoff`, in GGX alpha.
 ROUGHNESS_FADE = 0.1
 
@@ -136,6 +150,25 @@ class SSRConfig(eqx.Module):
       ray and the plane are both affine along the ray inside a pixel).
     - `hiz_levels`: levels above the full-resolution one (cells of up to
       `2^hiz_levels` pixels).
+    - `gradient_steps`: with the implicit gradient, the soft hit weights of
+      the first this many march steps whose weight carries a gradient are
+      differentiated per ray; the others enter the hit mass as constants. A
+      ray that hits a surface at the default `hit_softness` has one such step
+      (its weight saturates the transmittance); one that passes partly
+      behind thin objects first has one more per object, and a soft test
+      (`hit_softness` near `thickness`) gives several steps on the same
+      surface. More steps cost one more gather per table each, not a step of
+      memory.
+    - `gradient`: how reverse mode gets through the march (the forward pass
+      is the same either way). `"implicit"` (default): the march and the
+      bisection run without gradient and record their discrete outcome (the
+      hit step, the bisection path, the steps whose soft hit weight carries a
+      gradient); the hit is then rebuilt differentiably from that record,
+      with the final secant step on the inverse-depth difference giving the
+      implicit-function derivative of the crossing. Gradient memory and time
+      do not grow with `steps`. `"unrolled"`: autodiff through every step of
+      the checkpointed march (memory grows with `steps`); kept to check the
+      implicit gradient against and to measure it.
     """
 
     steps: int = eqx.field(static=True, default=64)
@@ -143,6 +176,10 @@ class SSRConfig(eqx.Module):
     rays: int = eqx.field(static=True, default=1)
     traversal: Literal["linear", "hiz"] = eqx.field(static=True, default="linear")
     hiz_levels: int = eqx.field(static=True, default=6)
+    gradient_steps: int = eqx.field(static=True, default=4)
+    gradient: Literal["implicit", "unrolled"] = eqx.field(
+        static=True, default="implicit"
+    )
 
     def __check_init__(self):
         check_int("steps", self.steps, minimum=1)
@@ -150,6 +187,8 @@ class SSRConfig(eqx.Module):
         check_int("rays", self.rays, minimum=1)
         check_choice("traversal", self.traversal, ("linear", "hiz"))
         check_int("hiz_levels", self.hiz_levels, minimum=0)
+        check_int("gradient_steps", self.gradient_steps, minimum=1)
+        check_choice("gradient", self.gradient, ("implicit", "unrolled"))
 
 
 class SSRParams(Params):
@@ -356,75 +395,96 @@ def _ssr(gbuffer, camera, color, params, config, key):
     seg_px = jnp.maximum(jnp.maximum(jnp.abs(dx), jnp.abs(dy)), _MIN_SEGMENT_PX)
     ds = params.stride.astype(dtype) / seg_px  # segment fraction per step
     s_start = 1.0 / seg_px  # one pixel out
-    jitter = u[2]
+    dk = k1 - k0
+    seg = _Segment(h0x, h0y, dx, dy, k0, dk, s_start, ds, u[2])
     thickness = params.thickness.astype(dtype)
     softness = params.hit_softness.astype(dtype)
-    dk = k1 - k0
-
-    def inv_depth(s):
-        return k0 + jnp.clip(s, 0.0, 1.0) * dk
-
-    def behind(s):
-        """Ray depth minus buffer depth at segment fraction `s` (and surface)."""
-        z_s, surface = plane_depth_at(geometry, w, h, h0x + s * dx, h0y + s * dy)
-        d = 1.0 / inv_depth(s) - z_s
-        return d, surface & (s <= 1.0), z_s
-
-    def step(carry, i):
-        transmit, best, s_best = carry
-        s = s_start + (i.astype(dtype) + jitter) * ds
-        z_s, surface = plane_depth_at(geometry, w, h, h0x + s * dx, h0y + s * dy)
-        # The ray's depth range over this step (McGuire & Mara's
-        # rayZMin/rayZMax): steep rays must not jump over a surface.
-        ka, kb = inv_depth(s - 0.5 * ds), inv_depth(s + 0.5 * ds)
-        z_near = 1.0 / jnp.maximum(ka, kb)
-        z_far = 1.0 / jnp.minimum(ka, kb)
-        reaches = surface & (s <= 1.0) & (z_far - z_s > _BEHIND_EPS * z_s)
-        hit = jnp.where(reaches, smooth_step(thickness - (z_near - z_s), softness), 0.0)
-        contribution = transmit * hit
-        better = contribution > best
-        best = jnp.where(better, contribution, best)
-        s_best = jnp.where(better, s, s_best)
-        return (transmit * (1.0 - hit), best, s_best), None
-
     shape = (n_rays, h, w)
+    implicit = config.gradient == "implicit"
+    # The march sees its inputs without gradient for the implicit gradient:
+    # what it decides (discrete) is recorded and its hit rebuilt below.
+    m_geometry, m_seg, m_thickness, m_softness = (
+        jax.tree_util.tree_map(jax.lax.stop_gradient, x) if implicit else x
+        for x in (geometry, seg, thickness, softness)
+    )
+
     if config.traversal == "linear":
-        init = (
-            jnp.ones(shape, dtype),
-            jnp.zeros(shape, dtype),
-            jnp.broadcast_to(s_start, shape),
-        )
-        (transmit, _, s_best), _ = jax.lax.scan(
-            jax.checkpoint(step), init, jnp.arange(config.steps)
-        )
-        hit_mass = 1.0 - transmit
+        march = _linear_march(
+            m_geometry, m_seg, m_thickness, m_softness, shape, config.steps,
+            record=implicit, n_slots=config.gradient_steps,
+        )  # fmt: skip
+        hit_mass = 1.0 - march.transmit
         # The crossing lies between the previous sample and the end of the
         # best sample's depth range (the range test looks half a step ahead).
-        s_lo = jnp.maximum(s_best - ds, 0.0)
-        s_hi = s_best + 0.5 * ds
+        s_lo = jnp.maximum(march.s_best - m_seg.ds, 0.0)
+        s_hi = march.s_best + 0.5 * m_seg.ds
         steps_used = None
     else:
-        hit_mass, s_lo, s_hi, steps_used = _hiz_march(
-            geometry, z_pyramid(geometry, h, w, config.hiz_levels), shape,
-            (h0x, h0y, dx, dy, s_start, inv_depth), thickness, softness,
-            config.steps,
+        hiz = _hiz_march(
+            m_geometry, z_pyramid(m_geometry, h, w, config.hiz_levels), shape,
+            m_seg, m_thickness, m_softness, config.steps,
         )  # fmt: skip
+        hit_mass, s_lo, s_hi, steps_used = hiz.mass, hiz.s_in, hiz.s_out, hiz.used
 
     # -- refinement: bisection, then a secant step on the depth difference -----
 
-    def bisect(_, bounds):
-        lo, hi = bounds
+    def bisect(_, state):
+        lo, hi, path = state
         mid = 0.5 * (lo + hi)
-        d, surface, _ = behind(mid)
+        d, surface, _ = _behind(m_geometry, m_seg, mid, w, h)
         inside = surface & (d > 0)
-        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi)
+        path = 2 * path + (~inside).astype(jnp.int32)  # 1: the upper half kept
+        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi), path
 
     if config.refine_steps:
-        s_lo, s_hi = jax.lax.fori_loop(0, config.refine_steps, bisect, (s_lo, s_hi))
-    d_lo, ok_lo, _ = behind(s_lo)
-    d_hi, ok_hi, _ = behind(s_hi)
-    crossing = ok_lo & ok_hi & (d_lo <= 0) & (d_hi > 0)
-    frac = jnp.where(crossing, -d_lo / jnp.where(crossing, d_hi - d_lo, 1.0), 1.0)
+        s_lo, s_hi, path = jax.lax.fori_loop(
+            0, config.refine_steps, bisect, (s_lo, s_hi, jnp.zeros(shape, jnp.int32))
+        )
+    else:
+        path = jnp.zeros(shape, jnp.int32)
+
+    if implicit:
+        # Rebuild, with gradient, what the march and the bisection decided:
+        # their values are kept, their derivatives are those of the same
+        # expressions with the discrete choices (hit step, bisection path,
+        # Hi-Z pixel) held fixed; nothing of the march is differentiated.
+        if config.traversal == "linear":
+            lo0, hi0 = _linear_bracket(seg, march.i_best)
+            hit_mass = _value_with_gradient_of(
+                hit_mass,
+                1.0 - march.rest * _kept_transmittance(
+                    geometry, seg, march.slots, thickness, softness, w, h
+                ),
+            )  # fmt: skip
+        else:
+            lo0, hi0, mass = _hiz_rebuild(
+                geometry, seg, hiz, m_seg.s_start, thickness, softness, w, h
+            )
+            hit_mass = _value_with_gradient_of(hit_mass, mass)
+        scale = 2.0**-config.refine_steps
+        path_f = path.astype(dtype)
+        s_lo = _value_with_gradient_of(s_lo, lo0 + (hi0 - lo0) * (path_f * scale))
+        s_hi = _value_with_gradient_of(
+            s_hi, lo0 + (hi0 - lo0) * ((path_f + 1.0) * scale)
+        )
+    # The secant step on the inverse-depth difference, which is affine in `s`
+    # on a tangent plane (`1/z` of the ray and of the plane are both affine in
+    # screen space): on a plane it lands on the exact crossing, whatever the
+    # bracket, and its derivative is the implicit-function derivative of the
+    # crossing `e(s*, theta) = 0`, `ds*/dtheta = -(de/dtheta) / (de/ds)`.
+    e_lo, ok_lo = _inverse_gap(geometry, seg, s_lo, w, h)
+    e_hi, ok_hi = _inverse_gap(geometry, seg, s_hi, w, h)
+    crossing = ok_lo & ok_hi & (e_lo <= 0) & (e_hi > 0)
+    gap = e_hi - e_lo  # > 0 at a crossing
+    frac = jax.lax.stop_gradient(
+        jnp.where(crossing, -e_lo / jnp.where(crossing, gap, 1.0), 1.0)
+    )
+    # Grazing crossings (the gap below float32 resolution of the inverse
+    # depth) keep the secant's value but not its derivative (~ 1 / gap).
+    steep = crossing & (gap > _MIN_SECANT_GAP * seg.inv_depth(s_hi))
+    frac = _value_with_gradient_of(
+        frac, jnp.where(steep, -e_lo / jnp.where(steep, gap, 1.0), 1.0)
+    )
     s_hit = s_lo + jnp.clip(frac, 0.0, 1.0) * (s_hi - s_lo)
 
     # -- the hit: colour, fades -------------------------------------------------
@@ -464,6 +524,164 @@ def _ssr(gbuffer, camera, color, params, config, key):
     conf = jnp.sum(wc, axis=0) * inv_total
     rad = jnp.einsum("rhw,crhw->hwc", wc, radiance) * inv_total[..., None]
     return SSRResult(rad.astype(color.dtype), conf.astype(color.dtype))
+
+
+class _Segment(NamedTuple):
+    """A ray's projected segment, all `(rays, h, w)` (or broadcast to it).
+
+    `s` is the segment fraction: the screen point `(h0x, h0y) + s (dx, dy)` in
+    pixels, the ray's inverse depth `k0 + s dk` (affine in screen space).
+    """
+
+    h0x: Array  # start (the pixel centre), pixels
+    h0y: Array
+    dx: Array  # segment extent, pixels
+    dy: Array
+    k0: Array  # inverse view depth at the start, 1 / world units
+    dk: Array  # its change over the segment
+    s_start: Array  # the first sample: one pixel out
+    ds: Array  # segment fraction per march step
+    jitter: Array  # in [0, 1): the march's sample offset, in steps
+
+    def at(self, s):
+        return self.h0x + s * self.dx, self.h0y + s * self.dy
+
+    def inv_depth(self, s):
+        return self.k0 + jnp.clip(s, 0.0, 1.0) * self.dk
+
+
+def _value_with_gradient_of(value, surrogate):
+    """`value`, differentiated as `surrogate` (equal to it up to rounding)."""
+    return value + (surrogate - jax.lax.stop_gradient(surrogate))
+
+
+def _behind(geometry, seg, s, w, h):
+    """Ray depth minus buffer depth at segment fraction `s`, the surface test,
+    and the buffer depth."""
+    z_s, surface = plane_depth_at(geometry, w, h, *seg.at(s))
+    d = 1.0 / seg.inv_depth(s) - z_s
+    return d, surface & (s <= 1.0), z_s
+
+
+def _inverse_gap(geometry, seg, s, w, h):
+    """Buffer inverse depth minus ray inverse depth at `s` (> 0: the ray is
+    behind; affine in `s` on a pixel's tangent plane), and the surface test."""
+    z_s, surface = plane_depth_at(geometry, w, h, *seg.at(s))
+    return 1.0 / z_s - seg.inv_depth(s), surface & (s <= 1.0)
+
+
+def _sample_hit(geometry, seg, s, thickness, softness, w, h):
+    """`(reaches, weight)` of the march sample at `s`: whether the ray's depth
+    range over its step (McGuire & Mara's rayZMin/rayZMax: steep rays must not
+    jump over a surface) reaches behind the buffer, and the soft thickness
+    test of its front."""
+    z_s, surface = plane_depth_at(geometry, w, h, *seg.at(s))
+    ka, kb = seg.inv_depth(s - 0.5 * seg.ds), seg.inv_depth(s + 0.5 * seg.ds)
+    z_near = 1.0 / jnp.maximum(ka, kb)
+    z_far = 1.0 / jnp.minimum(ka, kb)
+    reaches = surface & (s <= 1.0) & (z_far - z_s > _BEHIND_EPS * z_s)
+    hit = jnp.where(reaches, smooth_step(thickness - (z_near - z_s), softness), 0.0)
+    return reaches, hit
+
+
+def _step_s(seg, i):
+    """Segment fraction of march step `i` (an integer array)."""
+    return seg.s_start + (i.astype(seg.ds.dtype) + seg.jitter) * seg.ds
+
+
+class _LinearMarch(NamedTuple):
+    """What the linear march returns (`(rays, h, w)` each).
+
+    `transmit` is `prod_i (1 - w_i)`, `s_best` the sample with the largest
+    contribution `T_i w_i`. Recorded for the implicit gradient only (else
+    `None`): `i_best`, that sample's step (-1: none); `slots`, `(k, *shape)`:
+    the first `SSRConfig.gradient_steps` steps whose weight carries a
+    gradient (-1: unused);
+    `rest`, the product of `1 - w_i` over the other steps.
+    """
+
+    transmit: Array
+    s_best: Array
+    i_best: Array | None = None
+    rest: Array | None = None
+    slots: Array | None = None
+
+
+def _linear_march(
+    geometry, seg, thickness, softness, shape, steps, *, record, n_slots=0
+):
+    """The DDA march: `steps` samples `stride` pixels apart, front to back.
+
+    Hits are composited by transmittance (`confidence = 1 - prod_i (1 - w_i)`).
+    Without `record` it is a `lax.scan` with a checkpointed body for autodiff
+    through it (memory grows with the per-step carry); with `record` it also
+    keeps the discrete outcome `_LinearMarch` describes, from which the
+    implicit gradient rebuilds the hit.
+    """
+    h, w = shape[-2:]
+    dtype = seg.ds.dtype
+
+    def step(carry, i):
+        transmit, best, s_best = carry[:3]
+        s = _step_s(seg, i)
+        reaches, hit = _sample_hit(geometry, seg, s, thickness, softness, w, h)
+        contribution = transmit * hit
+        better = contribution > best
+        out = (
+            transmit * (1.0 - hit),
+            jnp.where(better, contribution, best),
+            jnp.where(better, s, s_best),
+        )
+        if record:
+            i_best, rest, count, slots = carry[3:]
+            bearing = reaches & (contribution * (1.0 - hit) > _GRADIENT_WEIGHT)
+            take = bearing & (count < n_slots)
+            slots = tuple(
+                jnp.where(take & (count == k), i, slot) for k, slot in enumerate(slots)
+            )  # separate arrays: an update of one row of a stack copies it
+            out += (
+                jnp.where(better, i, i_best),
+                jnp.where(take, rest, rest * (1.0 - hit)),
+                count + take.astype(jnp.int32),
+                slots,
+            )
+        return out, None
+
+    init = (
+        jnp.ones(shape, dtype),
+        jnp.zeros(shape, dtype),
+        jnp.broadcast_to(seg.s_start, shape),
+    )
+    if record:
+        none = jnp.full(shape, -1, jnp.int32)
+        init += (none, jnp.ones(shape, dtype), jnp.zeros(shape, jnp.int32),
+                 (none,) * n_slots)  # fmt: skip
+        carry, _ = jax.lax.scan(step, init, jnp.arange(steps, dtype=jnp.int32))
+        transmit, _, s_best, i_best, rest, _, slots = carry
+        return _LinearMarch(transmit, s_best, i_best, rest, jnp.stack(slots))
+    (transmit, _, s_best), _ = jax.lax.scan(
+        jax.checkpoint(step), init, jnp.arange(steps)
+    )
+    return _LinearMarch(transmit, s_best)
+
+
+def _linear_bracket(seg, i_best):
+    """The bracket of the march's hit step `i_best`, as functions of the
+    segment: from the previous sample to the end of the hit sample's depth
+    range (the range test looks half a step ahead)."""
+    s_best = jnp.where(i_best >= 0, _step_s(seg, i_best), seg.s_start)
+    return jnp.maximum(s_best - seg.ds, 0.0), s_best + 0.5 * seg.ds
+
+
+def _kept_transmittance(geometry, seg, slots, thickness, softness, w, h):
+    """`prod_k (1 - w_k)` over the recorded steps `slots` `(k, rays, h, w)`,
+    with gradient (one batched evaluation: one gather per table, not k)."""
+    _, hit = _sample_hit(geometry, seg, _step_s(seg, slots), thickness, softness, w, h)
+    free = 1.0 - jnp.where(slots >= 0, hit, 0.0)
+    kept = free[0]
+    for k in range(1, slots.shape[0]):  # a product over a leading axis is slow
+        kept = kept * free[k]
+    return kept
 
 
 def _bilinear(image, x, y):
@@ -551,42 +769,84 @@ def z_pyramid(geometry: ViewGeometry, h: int, w: int, levels: int) -> _Pyramid:
     )
 
 
-def _hiz_march(geometry, pyramid, shape, segment, thickness, softness, iterations):
-    """Hierarchical traversal of the segment; see `SSRConfig.traversal`.
+def _segment_px(seg):
+    """The segment's screen length along its major axis, pixels."""
+    return jnp.maximum(jnp.maximum(jnp.abs(seg.dx), jnp.abs(seg.dy)), _MIN_SEGMENT_PX)
 
-    Returns `(hit_mass, s_lo, s_hi, steps_used)`: the soft thickness weight of
-    the first pixel whose tangent plane the ray crosses (0 if none), the
-    segment interval inside that pixel (for the refinement) and the fraction
-    of the iteration budget spent (for the distance fade).
-    """
-    h0x, h0y, dx, dy, s_start, inv_depth = segment
-    height, width = h0x.shape[-2:]
-    dtype = h0x.dtype
+
+def _cell_exit(seg, x, y, size):
+    """Segment fraction where the ray leaves the `size`-px cell of `(x, y)`."""
+    big = jnp.asarray(_FAR, seg.dx.dtype)
+    x0 = jnp.floor(x / size) * size
+    y0 = jnp.floor(y / size) * size
+    bx = jnp.where(seg.dx > 0, x0 + size, x0)
+    by = jnp.where(seg.dy > 0, y0 + size, y0)
+    okx, oky = jnp.abs(seg.dx) > TINY, jnp.abs(seg.dy) > TINY
+    sx = jnp.where(okx, (bx - seg.h0x) / jnp.where(okx, seg.dx, 1.0), big)
+    sy = jnp.where(oky, (by - seg.h0y) / jnp.where(oky, seg.dy, 1.0), big)
+    return jnp.minimum(jnp.minimum(sx, sy), 1.0)
+
+
+def _pixel_entry(seg, ix, iy):
+    """Segment fraction where the ray enters pixel `(ix, iy)` (float indices):
+    the later of its crossings of the pixel's entry column and row."""
+    big = jnp.asarray(_FAR, seg.dx.dtype)
+    bx = jnp.where(seg.dx > 0, ix, ix + 1.0)
+    by = jnp.where(seg.dy > 0, iy, iy + 1.0)
+    okx, oky = jnp.abs(seg.dx) > TINY, jnp.abs(seg.dy) > TINY
+    sx = jnp.where(okx, (bx - seg.h0x) / jnp.where(okx, seg.dx, 1.0), -big)
+    sy = jnp.where(oky, (by - seg.h0y) / jnp.where(oky, seg.dy, 1.0), -big)
+    return jnp.maximum(sx, sy)
+
+
+def _pixel_stretch(geometry, seg, s, s_exit, ix, iy, width, height):
+    """`(d_near, d_far, surface, z_a)`: the ray's least and largest depth
+    behind pixel `(ix, iy)`'s tangent plane over its stretch `s .. s_exit`
+    inside the pixel (the ends suffice: the inverse depths of the ray and of
+    the plane are both affine along it), and the plane's depth at `s`."""
+    z_a, surface = plane_depth_at(geometry, width, height, *seg.at(s))
+    xe, ye = seg.at(s_exit)
+    # The exit point lies on the pixel's border: read its plane there by
+    # stepping back inside (the plane is the same all over the pixel).
+    z_b, _ = plane_depth_at(
+        geometry, width, height,
+        jnp.clip(xe, ix, ix + 1.0 - 1e-4), jnp.clip(ye, iy, iy + 1.0 - 1e-4),
+    )  # fmt: skip
+    d_a = 1.0 / seg.inv_depth(s) - z_a
+    d_b = 1.0 / seg.inv_depth(s_exit) - z_b
+    return jnp.minimum(d_a, d_b), jnp.maximum(d_a, d_b), surface, z_a
+
+
+class _HizMarch(NamedTuple):
+    """What the Hi-Z march returns (`(rays, h, w)` each): the soft thickness
+    weight of the first pixel whose tangent plane the ray crosses (0 if
+    none), whether there is one, the segment interval inside that pixel (for
+    the refinement) and the fraction of the iteration budget spent (for the
+    distance fade)."""
+
+    mass: Array
+    found: Array
+    s_in: Array
+    s_out: Array
+    used: Array
+
+
+def _hiz_march(geometry, pyramid, shape, seg, thickness, softness, iterations):
+    """Hierarchical traversal of the segment; see `SSRConfig.traversal`."""
+    height, width = seg.h0x.shape[-2:]
+    dtype = seg.dx.dtype
     top = pyramid.levels
     # A nudge past each cell boundary: 1e-3 px along the segment.
-    seg_px = jnp.maximum(jnp.maximum(jnp.abs(dx), jnp.abs(dy)), _MIN_SEGMENT_PX)
-    nudge = 1e-3 / seg_px
-    big = jnp.asarray(_FAR, dtype)
-
-    def exit_param(x, y, size):
-        """Segment parameter where the ray leaves the `size`-px cell of (x, y)."""
-        x0 = jnp.floor(x / size) * size
-        y0 = jnp.floor(y / size) * size
-        bx = jnp.where(dx > 0, x0 + size, x0)
-        by = jnp.where(dy > 0, y0 + size, y0)
-        okx, oky = jnp.abs(dx) > TINY, jnp.abs(dy) > TINY
-        sx = jnp.where(okx, (bx - h0x) / jnp.where(okx, dx, 1.0), big)
-        sy = jnp.where(oky, (by - h0y) / jnp.where(oky, dy, 1.0), big)
-        return jnp.minimum(jnp.minimum(sx, sy), 1.0)
+    nudge = 1e-3 / _segment_px(seg)
 
     def body(carry, _):
         s, level, found, done, s_in, s_out, mass, used = carry
         active = ~found & ~done
-        x, y = h0x + s * dx, h0y + s * dy
+        x, y = seg.at(s)
         on = (x >= 0) & (x < width) & (y >= 0) & (y < height) & (s <= 1.0)
         size = jnp.left_shift(1, level).astype(dtype)
-        s_exit = exit_param(jnp.where(on, x, 0.0), jnp.where(on, y, 0.0), size)
-        ka, kb = inv_depth(s), inv_depth(s_exit)
+        s_exit = _cell_exit(seg, jnp.where(on, x, 0.0), jnp.where(on, y, 0.0), size)
+        ka, kb = seg.inv_depth(s), seg.inv_depth(s_exit)
         z_near = 1.0 / jnp.maximum(ka, kb)
         z_far = 1.0 / jnp.minimum(ka, kb)
         # The cell at this level.
@@ -600,17 +860,10 @@ def _hiz_march(geometry, pyramid, shape, segment, thickness, softness, iteration
         maybe = (z_far > z_min * (1.0 + _BEHIND_EPS)) & (z_near < z_max + thickness)
         # Level 0: the exact test against the pixel's tangent plane at the two
         # ends of the ray's stretch inside the pixel.
-        z_a, surf = plane_depth_at(geometry, width, height, x, y)
-        xe, ye = h0x + s_exit * dx, h0y + s_exit * dy
-        # The exit point lies on the pixel's border: read its plane there by
-        # stepping back inside (the plane is the same all over the pixel).
-        z_b, _ = plane_depth_at(
-            geometry, width, height,
-            jnp.clip(xe, ix.astype(dtype), ix.astype(dtype) + 1.0 - 1e-4),
-            jnp.clip(ye, iy.astype(dtype), iy.astype(dtype) + 1.0 - 1e-4),
+        d_near, d_far, surf, z_a = _pixel_stretch(
+            geometry, seg, s, s_exit, ix.astype(dtype), iy.astype(dtype),
+            width, height,
         )  # fmt: skip
-        d_a, d_b = 1.0 / ka - z_a, 1.0 / kb - z_b
-        d_far, d_near = jnp.maximum(d_a, d_b), jnp.minimum(d_a, d_b)
         crosses = surf & (d_far > _BEHIND_EPS * z_a) & (d_near < thickness)
         at_pixel = level == 0
         hit = active & on & at_pixel & crosses
@@ -627,7 +880,7 @@ def _hiz_march(geometry, pyramid, shape, segment, thickness, softness, iteration
         return (s, level, found | hit, done | (active & ~on), s_in, s_out, mass,
                 used), None  # fmt: skip
 
-    s0 = jnp.broadcast_to(s_start, shape)
+    s0 = jnp.broadcast_to(seg.s_start, shape)
     init = (
         s0,
         jnp.zeros(shape, jnp.int32),
@@ -639,5 +892,27 @@ def _hiz_march(geometry, pyramid, shape, segment, thickness, softness, iteration
         jnp.zeros(shape, dtype),
     )
     carry, _ = jax.lax.scan(jax.checkpoint(body), init, None, length=iterations)
-    _, _, _, _, s_in, s_out, mass, used = carry
-    return mass, s_in, s_out, used / iterations
+    _, _, found, _, s_in, s_out, mass, used = carry
+    return _HizMarch(mass, found, s_in, s_out, used / iterations)
+
+
+def _hiz_rebuild(geometry, seg, march, s_start, thickness, softness, w, h):
+    """The Hi-Z hit with gradient: `(s_in, s_out, mass)` of the hit pixel.
+
+    The march's pixel is held; the ray's stretch inside it is rebuilt from
+    the segment (it starts at the first sample, or a nudge past the pixel's
+    entry, where the traversal stepped into it) and so is its soft thickness
+    weight. `s_start` is the march's (value) first sample.
+    """
+    stop = jax.lax.stop_gradient
+    x, y = stop(seg.at(march.s_in))
+    ix = jnp.clip(jnp.floor(x), 0, w - 1)
+    iy = jnp.clip(jnp.floor(y), 0, h - 1)
+    entry = _pixel_entry(seg, ix, iy) + 1e-3 / _segment_px(seg)
+    s_in = jnp.where(march.s_in == s_start, seg.s_start, entry)
+    s_in = jnp.where(march.found, s_in, stop(march.s_in))
+    s_out = jnp.where(march.found, _cell_exit(seg, *seg.at(s_in), 1.0),
+                      stop(march.s_out))  # fmt: skip
+    d_near, _, _, _ = _pixel_stretch(geometry, seg, s_in, s_out, ix, iy, w, h)
+    mass = jnp.where(march.found, smooth_step(thickness - d_near, softness), 0.0)
+    return s_in, s_out, mass
