@@ -7,16 +7,20 @@ same number of depth reads: a bare `jnp.take` of `steps` taps per pixel
 (`ssr.baseline.gather_<steps>`); the march reads three tables per step (depth
 and the two plane slopes), refines, and reads colour and normal at the hit.
 The Hi-Z case's baseline is the linear march of equal quality
-(`_EQUAL_QUALITY`). The baseline of every gradient case is the same config's
-forward pass.
+(`_EQUAL_QUALITY`).
 Gradients are reverse mode, of `sum(ct * radiance) + sum(ct * confidence)`,
-with respect to every Params field, the depth map and the colour buffer; the
-march is a `lax.scan` with a checkpointed body, so the peak memory (XLA's
-temp size) grows with the per-step carry only: compare 64 and 256 steps.
+with respect to every Params field, the depth map and the colour buffer, in
+both of `SSRConfig.gradient`'s modes: `ssr.<case>.grad_unrolled` (autodiff
+through the march, a `lax.scan` with a checkpointed body: XLA's temp size
+grows with the per-step carry) against the case's forward pass, and
+`ssr.<case>.grad` (the implicit gradient, the default: nothing of the march
+is differentiated) against `grad_unrolled`, so its ratio is after / before.
+Compare 16, 64 and 256 steps.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -29,8 +33,9 @@ from ._gather import cotangent, register_gather
 from ._registry import Case, Context, benchmark
 
 _PARAMS = SSRParams()
-#: (name, config): the mirror march at 64 and 256 steps, and 4 glossy rays.
+#: (name, config): the mirror march at 16, 64 and 256 steps, and 4 glossy rays.
 _CASES = (
+    ("linear.s16", SSRConfig(steps=16, refine_steps=4, rays=1)),
     ("linear.s64", SSRConfig(steps=64, refine_steps=4, rays=1)),
     ("linear.s256", SSRConfig(steps=256, refine_steps=4, rays=1)),
     ("glossy4.s64", SSRConfig(steps=64, refine_steps=4, rays=4)),
@@ -64,7 +69,7 @@ def _register(name: str, config: SSRConfig) -> None:
         "rays": config.rays,
         "floor_roughness": roughness,
         "traversal": config.traversal,
-        "loop": "lax.scan over steps, jax.checkpoint on the body",
+        "loop": "lax.scan over steps (jax.checkpoint on the body when unrolled)",
     }
 
     @benchmark(
@@ -83,11 +88,22 @@ def _register(name: str, config: SSRConfig) -> None:
     if name in _NO_GRAD:
         return
 
+    for mode, suffix, baseline in (
+        ("unrolled", "grad_unrolled", f"ssr.{name}"),
+        ("implicit", "grad", f"ssr.{name}.grad_unrolled"),
+    ):
+        _register_grad(name, config, roughness, info, mode, suffix, baseline)
+
+
+def _register_grad(name, config, roughness, info, mode, suffix, baseline):
+    config = dataclasses.replace(config, gradient=mode)
+
     @benchmark(
-        f"ssr.{name}.grad",
-        baseline=f"ssr.{name}",
-        config={**info, "wrt": "every Params field, view_z, color"},
-        description="`ssr` reverse-mode gradient (ratio: over its forward)",
+        f"ssr.{name}.{suffix}",
+        baseline=baseline,
+        config={**info, "gradient": mode, "wrt": "every Params field, view_z, color"},
+        description=f"`ssr` reverse-mode gradient, `gradient={mode!r}` "
+        f"(ratio: over {baseline})",
     )
     def _grad(ctx: Context) -> Case:
         s = _scene(ctx.width, ctx.height, roughness)
