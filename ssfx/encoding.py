@@ -126,15 +126,6 @@ def _to_uint(x: Float[Array, "*s"], top: int) -> UInt32[Array, "*s"]:
 
 # -- unit vectors: the octahedral map -------------------------------------------------
 
-#: Largest angle, in degrees, between a unit vector and its octahedral round
-#: trip `decode_octahedral(encode_octahedral(n, bits=b, precise=p), bits=b)`,
-#: keyed `(b, p)`; measured on 2**20 points of a Fibonacci sphere, the 6 axes
-#: and 4096 points on each side of the fold (`python -m
-#: experiments.gbuffer_budget --measure-octahedral`, float32 on an AMD EPYC
-#: CPU). The mean errors are about a third of these (0.336, 0.0835, 0.0208,
-#: 0.00131 degrees for the plain encoder); each extra bit halves both, until
-#: float32 (1e-5 degrees) takes over. A dense sample's maximum is a lower
-#: estimate of the supremum: `tests/test_encoding.py` allows 1% over it.
 OCTAHEDRAL_MAX_ERROR_DEG: dict[tuple[int, bool], float] = {
     (8, False): 0.9462,
     (10, False): 0.2364,
@@ -145,6 +136,16 @@ OCTAHEDRAL_MAX_ERROR_DEG: dict[tuple[int, bool], float] = {
     (12, True): 0.03944,
     (16, True): 0.002456,
 }
+"""Largest angle, in degrees, between a unit vector and its octahedral round
+trip `decode_octahedral(encode_octahedral(n, bits=b, precise=p), bits=b)`,
+keyed `(b, p)`; measured on 2**20 points of a Fibonacci sphere, the 6 axes
+and 4096 points on each side of the fold (`python -m
+experiments.gbuffer_budget --measure-octahedral`, float32 on an AMD EPYC
+CPU). The mean errors are about a third of these (0.336, 0.0835, 0.0208,
+0.00131 degrees for the plain encoder); each extra bit halves both. A dense
+sample's maximum is a lower estimate of the supremum: `tests/test_encoding.py`
+allows 1% over it.
+"""
 
 
 def _sign_not_zero(x: Array) -> Array:
@@ -721,21 +722,22 @@ class GBufferLayout:
         return "\n".join(lines)
 
 
-#: The two layouts `pack_gbuffer` knows by name.
-#:
-#: `"full"` (4 words, 16 bytes per pixel): word 0 reversed-Z float32 depth
-#: (`near / z`, 32 bits; sky 0); word 1 material id (bits 0-7) and sRGB albedo
-#: (8-31); word 2 the shading normal, octahedral 2 x 16 bits; word 3 roughness
-#: (0-7) and the geometric normal, octahedral 2 x 12 bits (8-31).
-#:
-#: `"compact"` (3 words, 12 bytes): word 0 reversed-Z float depth at 24 bits
-#: (0-23) and material id (24-31); word 1 the shading normal, 2 x 16 bits;
-#: word 2 sRGB albedo (0-23) and roughness (24-31); the geometric normal is
-#: not stored (decoded as the shading normal).
 LAYOUTS: dict[str, GBufferLayout] = {
     "full": GBufferLayout("full"),
     "compact": GBufferLayout("compact", depth_bits=24, geo_normal_bits=0),
 }
+"""The two layouts `pack_gbuffer` knows by name.
+
+`"full"` (4 words, 16 bytes per pixel): word 0 reversed-Z float32 depth
+(`near / z`, 32 bits; sky 0); word 1 material id (bits 0-7) and sRGB albedo
+(8-31); word 2 the shading normal, octahedral 2 x 16 bits; word 3 roughness
+(0-7) and the geometric normal, octahedral 2 x 12 bits (8-31).
+
+`"compact"` (3 words, 12 bytes): word 0 reversed-Z float depth at 24 bits
+(0-23) and material id (24-31); word 1 the shading normal, 2 x 16 bits;
+word 2 sRGB albedo (0-23) and roughness (24-31); the geometric normal is
+not stored (decoded as the shading normal).
+"""
 
 
 def _layout(layout) -> GBufferLayout:

@@ -228,7 +228,7 @@ def test_octahedral_error_is_within_the_stated_maximum(normals):
             assert err.max() > 0.5 * stated[key], key
     for precise in (False, True):
         errors = [stated[(b, precise)] for b in NORMAL_BITS]
-        # each extra 2 bits shrink the error about 4x (float32 limits 16 bits)
+        # each extra 2 bits shrink the error about 4x
         assert all(1.5 < a / b for a, b in zip(errors, errors[1:], strict=False))
     for bits in NORMAL_BITS:  # the precise encoder is never worse
         assert stated[(bits, True)] <= stated[(bits, False)]
