@@ -429,3 +429,16 @@ def test_pack_unpack_jit_equals_eager(frame):
         assert enc.angle_deg(eager.normal, hostile.normal).shape == camera.shape
         for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jit_out), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow  # compiles MLAA and three round trips: ~20 s
+def test_budget_study_case_measures_what_each_channel_costs():
+    from experiments import gbuffer_budget as study
+
+    rows = [("depth", "linear16"), ("position", "from depth"), ("layout", "compact")]
+    case = study.run_case("mlaa", "aa_thin", rows)
+    errors = {k: v["rmse"] for k, v in case["variants"].items()}
+    assert errors["depth:linear16"] > 0  # a 0.15-unit depth step moves edges
+    assert errors["position:from depth"] == 0  # no effect reads the positions
+    assert case["noise_key1"]["rmse"] == 0  # MLAA draws no samples
+    assert 0 <= errors["layout:compact"] < errors["depth:linear16"]
