@@ -1,5 +1,6 @@
 """SSR: the analytic mirror, off-screen rays, gradients, transformations, bad input."""
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -192,10 +193,36 @@ _FIELDS = (
 )
 
 
+def _fd_scene():
+    """The gradient check's scene, parameters and loss weights, in float64
+    (call under `jax.enable_x64`)."""
+    scene = mirror_wall_scene(20, 15, roughness=0.3)
+    gb, cam, color = to_float64((scene.gbuffer, scene.camera, scene.color))
+    params = to_float64(
+        SSRParams(
+            thickness=0.3,
+            hit_softness=0.2,
+            edge_fade=0.3,
+            distance_fade=0.6,
+            backface_fade=0.5,
+            max_distance=4.0,
+        )
+    )
+    return cam, gb, color, params
+
+
+#: The gradient check's config: its soft test (`hit_softness` 0.2 against a
+#: `thickness` of 0.3) spreads a ray's hit mass over ~10 steps behind the wall,
+#: so the implicit gradient keeps 12 of them (with the default 4, the
+#: thickness gradient is 0.45% off the unrolled one at this point: 0.77685
+#: against 0.78039, measured on an AMD EPYC).
+GLOSSY_GRAD = SSRConfig(steps=24, refine_steps=2, rays=2, gradient_steps=12)
+
+
 @pytest.mark.parametrize(
     "config",
     [
-        GLOSSY,
+        GLOSSY_GRAD,
         pytest.param(
             SSRConfig(steps=24, rays=2, traversal="hiz"),
             # A known gap, not a straddled jump: at a point where central
@@ -215,19 +242,8 @@ _FIELDS = (
     ids=["linear", "hiz"],
 )
 def test_gradients_match_finite_differences_float64(config):
-    scene = mirror_wall_scene(20, 15, roughness=0.3)
     with jax.enable_x64(True):
-        gb, cam, color = to_float64((scene.gbuffer, scene.camera, scene.color))
-        params = to_float64(
-            SSRParams(
-                thickness=0.3,
-                hit_softness=0.2,
-                edge_fade=0.3,
-                distance_fade=0.6,
-                backface_fade=0.5,
-                max_distance=4.0,
-            )
-        )
+        cam, gb, color, params = _fd_scene()
         rng = np.random.default_rng(0)
         u_rad = jnp.asarray(rng.standard_normal(color.shape))
         u_conf = jnp.asarray(rng.standard_normal(cam.shape))
@@ -266,6 +282,92 @@ def test_gradients_match_finite_differences_float64(config):
                     lambda t, a=args, w=which, v=v: jnp.vdot(grad(params, *a(t))[w], v),
                     what=("view_z", "color")[which - 1],
                 )
+
+
+def _both_gradients(cam, gb, color, params, config):
+    """Forward outputs and gradients (Params, view_z, colour) of the implicit
+    and the unrolled gradient, for `config` in both modes."""
+    rng = np.random.default_rng(1)
+    u_rad = jnp.asarray(rng.standard_normal(color.shape))
+    u_conf = jnp.asarray(rng.standard_normal(cam.shape))
+    results = {}
+    for mode in ("implicit", "unrolled"):
+        cfg = dataclasses.replace(config, gradient=mode)
+
+        def loss(p, z, c, cfg=cfg):
+            out = ssr(with_view_z(gb, z), cam, c, p, config=cfg)
+            return jnp.sum(u_rad * out.radiance) + jnp.sum(u_conf * out.confidence), out
+
+        results[mode] = jax.jit(jax.value_and_grad(loss, (0, 1, 2), has_aux=True))(
+            params, gb.finite_view_z(), color
+        )
+    return results["implicit"], results["unrolled"]
+
+
+@pytest.mark.slow  # four gradient compiles per case: ~1-3 min on 2 shared cores
+@pytest.mark.parametrize(
+    "case",
+    ["linear", "hiz", "hostile", "default_params"],
+)
+def test_implicit_gradient_equals_the_unrolled_one(case):
+    """The implicit gradient (nothing of the march differentiated) is the
+    unrolled autodiff gradient, to float64 rounding, where its recorded steps
+    hold every step that carries a gradient; the forward pass is the same bits.
+
+    `default_params`: at the default `hit_softness` a hit saturates in one
+    step, so the default `gradient_steps=4` is exact too."""
+    with jax.enable_x64(True):
+        cam, gb, color, params = _fd_scene()
+        config = GLOSSY_GRAD
+        if case == "hiz":
+            config = SSRConfig(steps=24, rays=2, traversal="hiz")
+        elif case == "hostile":
+            cam, gb, color = to_float64(_hostile())
+            params = to_float64(SSRParams(hit_softness=0.05))
+            config = dataclasses.replace(TINY, gradient_steps=10)
+        elif case == "default_params":
+            params = to_float64(SSRParams(max_distance=4.0))
+            config = GLOSSY
+        ((_, out_i), grad_i), ((_, out_u), grad_u) = _both_gradients(
+            cam, gb, color, params, config
+        )
+    for a, b in zip(out_i, out_u, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    leaves_i = jax.tree_util.tree_leaves(grad_i)
+    leaves_u = jax.tree_util.tree_leaves(grad_u)
+    assert any(float(jnp.max(jnp.abs(x))) > 1e-3 for x in leaves_i)
+    # Exact but for float64 rounding; with the default params, steps whose
+    # `T w (1 - w)` is below 1e-7 are left out (each changes a derivative by
+    # at most 1e-7 / hit_softness = 1e-5 of its soft-test argument's).
+    atol = 1e-5 if case == "default_params" else 1e-9
+    for a, b in zip(leaves_i, leaves_u, strict=True):
+        assert bool(jnp.all(jnp.isfinite(a)))
+        scale = max(float(jnp.max(jnp.abs(b))), 1.0)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0,
+                                   atol=atol * scale)  # fmt: skip
+
+
+@pytest.mark.slow  # three gradient compiles at 32x24: ~1-2 min
+def test_implicit_gradient_memory_does_not_grow_with_steps():
+    """XLA's temp size of the compiled gradient: the same at 8 and 64 steps for
+    the implicit gradient, growing with steps for the unrolled one."""
+    scene = _scene(32, 24)
+
+    def temp_bytes(steps, mode):
+        config = SSRConfig(steps=steps, refine_steps=2, gradient=mode)
+
+        def loss(p, z, c):
+            out = ssr(with_view_z(scene.gbuffer, z), scene.camera, c, p, config=config)
+            return jnp.sum(out.radiance) + jnp.sum(out.confidence)
+
+        args = (SSRParams(), scene.gbuffer.finite_view_z(), scene.color)
+        compiled = jax.jit(jax.grad(loss, (0, 1, 2))).lower(*args).compile()
+        return compiled.memory_analysis().temp_size_in_bytes
+
+    implicit = (temp_bytes(8, "implicit"), temp_bytes(64, "implicit"))
+    assert implicit[1] <= 1.05 * implicit[0], implicit
+    unrolled = temp_bytes(64, "unrolled")
+    assert unrolled > 1.5 * implicit[1], (unrolled, implicit)
 
 
 def _hostile(width=17, height=13):
@@ -436,6 +538,8 @@ def test_bad_arguments_name_the_argument():
         ("rays", 1.5),
         ("traversal", "bvh"),
         ("hiz_levels", -1),
+        ("gradient_steps", 0),
+        ("gradient", "finite_differences"),
     ):
         with raises_named(field):
             SSRConfig(**{field: value})

@@ -19,8 +19,9 @@ GGX roughness `alpha`. Each of `config.rays` reflection rays
    down to the pixel whose tangent plane it crosses (Uludag 2014's Hi-Z
    tracing, with a max level for the thickness test);
 3. refines the first hit by `refine_steps` bisections between the last sample
-   in front and the hit, and a final secant step on the depth difference
-   (sub-pixel hit positions on planes);
+   in front and the hit, and a final secant step on the inverse-depth
+   difference of the ray and the buffer's tangent plane, which is affine
+   along the ray on a plane (the exact crossing, at sub-pixel positions);
 4. reads the lit colour buffer at the hit (bilinear), and gets a confidence:
    zero when nothing was hit (the ray left the screen, ran out of steps or
    distance, or passed behind everything), faded near the screen edges,
@@ -46,9 +47,25 @@ thickness and softness get gradients; the fades are linear ramps of their
 widths; the VNDF sample is a reparameterisation of fixed random numbers, so
 the roughness scale gets a gradient through the ray direction; the secant
 step makes the hit position (and so the colour read) depend smoothly on the
-depths and the normals. The march is a `lax.scan` with a checkpointed body
-(memory is per-step carry, not per-step intermediates).
+depths and the normals.
 
+By default (`SSRConfig(gradient="implicit")`) reverse mode does not go
+through the march. The march and the bisection run on stop-gradient inputs
+and record what they decided: the hit step, the bisection path (one bit a
+step) and the first `gradient_steps` steps whose soft weight carries a
+gradient (`T w (1 - w) > 1e-7`; the others enter the transmittance as
+constants). From that record the bracket (affine in the segment: `s_start +
+(i + jitter) ds`, halved along the path) and the recorded weights are
+rebuilt with gradient, and the secant step is taken on the rebuilt bracket.
+The secant's root is where the ray's inverse depth meets the plane's,
+`e(s*, theta) = 0`; on a plane `e` is affine in `s`, so the root does not
+depend on the bracket and the secant's derivative is the implicit-function
+derivative `ds*/dtheta = -(de/dtheta) / (de/ds)`. Gradient memory and time
+do not depend on `steps`. The result is the derivative of the forward pass
+with its discrete choices held, which is what autodiff through the march
+computes too (`gradient="unrolled"`, a `lax.scan` with a checkpointed body
+whose memory grows with the steps): the two agree to float64 rounding when
+the recorded steps hold every step with a gradient (tested).
 Design decisions:
 
 - **Sub-pixel depth.** The depth buffer is read as the tangent plane of the
