@@ -121,7 +121,8 @@ def _colour_sample():
 @pytest.fixture(scope="module", params=TIERS)
 def computed(frame, request):
     """Every round trip the tests check, in one jitted call (one compile: the
-    file's run time is its compiles)."""
+    file's run time is its compiles). The frame is packed with a zero normal
+    and a NaN roughness at one pixel (`_hostile`)."""
     gb, camera = frame
     if request.param == "quick":
         normal_keys, depth_keys, names = QUICK_NORMALS, QUICK_DEPTHS, ("compact",)
@@ -135,7 +136,7 @@ def computed(frame, request):
     colour = _colour_sample()
 
     @functools.partial(jax.jit, compiler_options=FAST_COMPILE)
-    def run(v, z, gb, hostile, camera, colour):
+    def run(v, z, hostile, camera, colour):
         out = {"normals": {}, "depths": {}, "packed": {}}
         for b, p in normal_keys:
             code = enc.encode_octahedral(v, bits=b, precise=p)
@@ -148,25 +149,20 @@ def computed(frame, request):
             )
         for name in names:
             layout = enc.LAYOUTS[name]
-            words = enc.pack_gbuffer(gb, camera, layout=name)
+            words = enc.pack_gbuffer(hostile, camera, layout=name)
             bound = enc.depth_error_bound(
-                gb.view_z, camera, mode=layout.depth_mode, bits=layout.depth_bits
+                hostile.view_z, camera, mode=layout.depth_mode, bits=layout.depth_bits
             )
             unpacked = enc.unpack_gbuffer(words, camera, layout=name)
             out["packed"][name] = (words, unpacked, bound)
-        sky = gb.sky_for(camera)
+        sky = hostile.sky_for(camera)
         out["packed"]["rebuilt"] = camera.position_from_view_z(
-            jnp.where(sky, 1.0, gb.view_z)
+            jnp.where(sky, 1.0, hostile.view_z)
         )
         out["packed"]["at_1"] = camera.position_from_view_z(jnp.ones(camera.shape))
         out["packed"]["origin"] = camera.origin
-        out["packed"]["srgb_bound"] = enc.srgb_error_bound(gb.albedo)
+        out["packed"]["srgb_bound"] = enc.srgb_error_bound(hostile.albedo)
         out["packed"]["sky"] = sky
-        out["hostile"] = enc.unpack_gbuffer(
-            enc.pack_gbuffer(hostile, camera, layout="compact"),
-            camera,
-            layout="compact",
-        )
         out["forward"] = camera.forward
         out["colour"] = {
             "curve": enc.srgb_from_linear(colour["points"]),
@@ -178,12 +174,12 @@ def computed(frame, request):
         }
         return out
 
-    out = jax.tree.map(np.asarray, run(v, z, gb, hostile, camera, colour))
+    out = jax.tree.map(np.asarray, run(v, z, hostile, camera, colour))
     out["normal_sample"] = (v, slices)
     out["depth_sample"] = (z, n_finite)
     out["colour_sample"] = colour
     out["names"] = names
-    out["pixel"] = pixel
+    out["packed"]["pixel"] = pixel
     return out
 
 
@@ -378,22 +374,24 @@ def _check_unpacked(frame, packed, name):
     sky = packed["sky"]
     cov = ~sky
     assert sky.any() and cov.any()  # the mirror frame has both
+    ok = cov.copy()  # the one pixel made hostile: its own test below
+    ok[packed["pixel"]] = False
     np.testing.assert_array_equal(out.coverage, cov.astype(np.float32))
     assert np.all(out.view_z[sky] == np.inf)
     assert np.all(np.abs(out.view_z[cov] - g.view_z[cov]) <= bound[cov])
     oct_max = enc.OCTAHEDRAL_MAX_ERROR_DEG
-    err_n = _angle(g.normal, out.normal)[cov]
+    err_n = _angle(g.normal, out.normal)[ok]
     assert err_n.max() <= 1.01 * oct_max[(layout.normal_bits, False)]
-    err_g = _angle(g.geo_normal, out.geo_normal)[cov]
+    err_g = _angle(g.geo_normal, out.geo_normal)[ok]
     if layout.geo_normal_bits:
         assert err_g.max() <= 1.01 * oct_max[(layout.geo_normal_bits, False)]
     else:  # reused: the normal's error plus its angle to the geometric normal
-        apart = _angle(g.geo_normal, g.normal)[cov]
+        apart = _angle(g.geo_normal, g.normal)[ok]
         assert np.all(err_g <= 1.01 * oct_max[(layout.normal_bits, False)] + apart)
     for field in ("normal", "geo_normal", "position"):
         np.testing.assert_array_equal(getattr(out, field)[sky], 0.0)
     assert np.all(np.abs(out.albedo - g.albedo) <= packed["srgb_bound"])
-    assert np.abs(out.roughness - g.roughness).max() <= 0.5 / 255 + 1e-7
+    assert np.abs(out.roughness - g.roughness)[ok].max() <= 0.5 / 255 + 1e-7
     np.testing.assert_array_equal(out.material_id, g.material_id)
     # positions: the depth error along the pixel ray (|ray| per unit z), plus
     # how far the stored position lies from the pixel-centre ray
@@ -405,7 +403,7 @@ def _check_unpacked(frame, packed, name):
 
 
 def test_missing_normals_are_stored_facing_the_camera_nan_roughness_rough(computed):
-    out, (row, col) = computed["hostile"], computed["pixel"]
+    out, (row, col) = computed["packed"]["compact"][1], computed["packed"]["pixel"]
     assert float(out.roughness[row, col]) == 1.0
     facing = _angle(out.normal[row, col], -computed["forward"])
     assert float(facing) <= enc.OCTAHEDRAL_MAX_ERROR_DEG[(16, False)]
