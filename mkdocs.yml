@@ -82,6 +82,7 @@ nav:
   - Quickstart: quickstart.md
   - Conventions: conventions.md
   - G-buffer EXR format: gbuffer_format.md
+  - G-buffer encoding: gbuffer_encoding.md
   - Data generation: data_generation.md
   - Datasets: datasets.md
   - Rendering datasets on Ray: datasets_rendering.md
@@ -106,5 +107,6 @@ nav:
       - ssfx.presets: api/presets.md
       - ssfx.frames: api/frames.md
       - ssfx.io: api/io.md
+      - ssfx.encoding: api/encoding.md
       - ssfx.testing: api/testing.md
       - ssfx.tasks: api/tasks.md

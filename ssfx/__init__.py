@@ -7,7 +7,7 @@ private. The layout (docs/contributing.md): the core (`Camera`, `GBuffer`,
 (`ssfx.tasks`), and the fitting engine (`ssfx.fit`), which reads the table.
 """
 
-from . import io as io, frames as frames  # noqa: I001 (the core first)
+from . import io as io, frames as frames, encoding as encoding  # noqa: I001 (the core first)
 from . import aa as aa, ao as ao, dof as dof, ssr as ssr
 from . import tasks as tasks, fit as fit
 from ._camera import Camera as Camera
