@@ -6,8 +6,9 @@ and where the error sits (depth discontinuities vs smooth regions).
 Renders the `depth_range` scene once through the pinhole camera (G-buffer and
 beauty) and once per lens of a small aperture x focus grid through Mitsuba's
 `thinlens` (same spp, seed and pass structure as `data_gen`), runs
-`ssfx.dof.dof` at each lens (default blend parameters, full resolution and the
-2x mip variant) and writes `dof_study.json` plus the figures
+`ssfx.dof.dof` at each lens (default blend parameters; the default 48-tap
+spiral at full resolution and with the 2x mip, and the exact dense gather)
+and writes `dof_study.json` plus the figures
 `dof_error_vs_lens.png` and `dof_error_maps.png` to `--out`.
 
 "Near a discontinuity" means within 3 px of a pixel whose 4-neighbour differs
@@ -82,7 +83,11 @@ def run(out: Path, res=(128, 96), spp=512) -> dict:
     t_render = time.perf_counter() - t0
     sky = np.asarray(gbuffer.sky)
     edges = _edges(np.asarray(gbuffer.view_z), sky)
-    configs = {k: DoFConfig(downsample=k) for k in (1, 2)}
+    configs = {
+        "dof": DoFConfig(),
+        "dof_mip2": DoFConfig(downsample=2),
+        "dof_exact": DoFConfig(taps=None),
+    }
     runs = {
         k: jax.jit(lambda g, m, c, p, cfg=cfg: dof(g, m, c, p, config=cfg))
         for k, cfg in configs.items()
@@ -92,11 +97,10 @@ def run(out: Path, res=(128, 96), spp=512) -> dict:
     for (a, f), ref in refs.items():
         params = DoFParams(aperture_radius=a, focus_distance=f)
         row = {"aperture_radius": a, "focus_distance": f}
-        for name, img in (
-            ("pinhole", beauty),
-            ("dof", np.asarray(runs[1](gbuffer, camera, beauty, params))),
-            ("dof_mip2", np.asarray(runs[2](gbuffer, camera, beauty, params))),
-        ):
+        images = {"pinhole": beauty}
+        for name, run_one in runs.items():
+            images[name] = np.asarray(run_one(gbuffer, camera, beauty, params))
+        for name, img in images.items():
             err = np.abs(img - ref).mean(-1)
             row[name] = {
                 "mae": float(err.mean()),
@@ -133,7 +137,12 @@ def _figures(out: Path, result: dict, beauty, maps: dict, edges) -> None:
     for ax, f in zip(axes, FOCUS, strict=True):
         sel = [r for r in rows if r["focus_distance"] == f]
         a = [r["aperture_radius"] for r in sel]
-        for name, style in (("pinhole", "k--"), ("dof", "C0-o"), ("dof_mip2", "C1-s")):
+        for name, style in (
+            ("pinhole", "k--"),
+            ("dof", "C0-o"),
+            ("dof_mip2", "C1-s"),
+            ("dof_exact", "C2-^"),
+        ):
             ax.plot(a, [r[name]["mae"] for r in sel], style, label=name)
             if name != "pinhole":
                 ax.plot(
@@ -177,13 +186,17 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     w, h = (int(v) for v in args.res.lower().split("x"))
     result = run(args.out, (w, h), args.spp)
-    print(f"{'A':>7} {'F':>5} | pinhole  dof    mip2  | edges: pinhole dof")
+    print(
+        f"{'A':>7} {'F':>5} | pinhole  dof    mip2   exact | "
+        "edges: pinhole dof    exact"
+    )
     for r in result["rows"]:
         print(
             f"{r['aperture_radius']:7.4f} {r['focus_distance']:5.1f} | "
             f"{r['pinhole']['mae']:.4f} {r['dof']['mae']:.4f} "
-            f"{r['dof_mip2']['mae']:.4f} | {r['pinhole']['mae_edges']:.4f} "
-            f"{r['dof']['mae_edges']:.4f}"
+            f"{r['dof_mip2']['mae']:.4f} {r['dof_exact']['mae']:.4f} | "
+            f"{r['pinhole']['mae_edges']:.4f} {r['dof']['mae_edges']:.4f} "
+            f"{r['dof_exact']['mae_edges']:.4f}"
         )
     print(f"wrote {args.out}/dof_study.json and figures")
     return 0

@@ -16,7 +16,9 @@ from ._ao_scenes import to_float64
 from .helpers import directional_fd_check, raises_named
 
 #: A small gather keeps the compiles of this file short (CoCs here stay < 5 px).
+#: The default sampling (the bounded-tap spiral); `EXACT` is the dense gather.
 CONFIG = DoFConfig(max_radius_px=5)
+EXACT = DoFConfig(max_radius_px=5, taps=None)
 
 _FIELDS = (
     "aperture_radius",
@@ -109,13 +111,19 @@ def test_pinhole_aperture_is_the_identity():
     np.testing.assert_allclose(out, color, rtol=1e-6, atol=1e-7)
 
 
-@pytest.mark.parametrize("edge_px", [1.0, 2.0])
-def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px):
+@pytest.mark.parametrize(
+    "edge_px, config",
+    # The bounded taps keep the focus plane for edge_px <= 2 / sqrt(pi) (a
+    # wider rim reaches their sub-pixel taps), the exact gather up to 2.
+    [(1.0, CONFIG), (1.1, CONFIG), (2.0, EXACT)],
+    ids=["taps-1.0", "taps-1.1", "exact-2.0"],
+)
+def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px, config):
     # An in-focus block (z = F) in front of a strongly blurred wall and sky.
     cam, gb = _layered(near=2.0, far=20.0)
     color = _texture(24, 32)
     params = DoFParams(aperture_radius=0.15, focus_distance=2.0, edge_px=edge_px)
-    out = np.asarray(dof(gb, cam, color, params, config=CONFIG))
+    out = np.asarray(dof(gb, cam, color, params, config=config))
     focus = np.asarray(gb.view_z) == 2.0
     np.testing.assert_allclose(out[focus], color[focus], rtol=1e-6, atol=1e-7)
     # ... while the background is blurred (CoC ~3 px): its texture is smoothed.
@@ -123,16 +131,31 @@ def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px):
     assert np.std(out[far]) < 0.6 * np.std(color[far])
 
 
-def test_sharp_foreground_does_not_bleed_onto_the_background():
+@pytest.mark.parametrize("config", [EXACT, CONFIG], ids=["exact", "taps"])
+def test_sharp_foreground_does_not_bleed_onto_the_background(config):
     cam, gb = _layered(near=2.0, far=20.0, sky_rows=0)
     color = np.zeros((24, 32, 3), np.float32)
     color[..., 2] = 1.0  # blue wall
     focus = np.asarray(gb.view_z) == 2.0
     color[focus] = (1.0, 0.0, 0.0)  # red in-focus block
     params = DoFParams(aperture_radius=0.15, focus_distance=2.0)
-    out = np.asarray(dof(gb, cam, color, params, config=CONFIG))
-    # Not a trace of red on the wall, right next to the block either.
-    np.testing.assert_allclose(out[~focus], color[~focus], atol=1e-6)
+    out = np.asarray(dof(gb, cam, color, params, config=config))
+    if config.taps is None:
+        # Not a trace of red on the wall, right next to the block either.
+        np.testing.assert_allclose(out[~focus], color[~focus], atol=1e-6)
+        return
+    # The bilinear taps that straddle the silhouette read an in-between depth
+    # whose CoC (about 1 px) spreads over the wall next to the block: a faint
+    # rim of red, measured 0.12 at 1 px, 0.039 beyond 1 px, 0.0075 beyond 2,
+    # 0.0015 beyond 3, nothing beyond 4 (the wall's CoC is 3.7 px).
+    from scipy.ndimage import binary_dilation
+
+    def beyond(px):
+        return ~binary_dilation(focus, iterations=px)
+
+    red = out[..., 0]
+    assert red[~focus].max() < 0.15 and red[beyond(1)].max() < 0.05
+    np.testing.assert_allclose(out[beyond(4)], color[beyond(4)], atol=1e-6)
 
 
 def test_blurred_foreground_spreads_over_the_sharp_background():
@@ -197,6 +220,51 @@ def test_mip_variant_approximates_the_full_resolution_gather():
         assert err < {2: 0.25, 4: 0.45}[k] * change, (k, err, change)
 
 
+def test_tap_area_is_the_disk_split_the_taps_sample():
+    """`area(c)` of the bounded taps: `cov(0, c)` for the centre pixel plus the
+    disk's coverage of the annulus beyond `1/sqrt(pi)`, against a numerical
+    integral; and for large CoCs it approaches the exact gather's count."""
+    from ssfx.dof._dof import CENTRE_RADIUS_PX, _disk_offsets, _tap_area
+
+    c = np.array([0.0, 0.3, 0.5, 1.0, 2.7, 7.5])
+    for edge in (0.5, 1.0, 2.0):
+        r = np.linspace(CENTRE_RADIUS_PX, 12.0, 200001)
+        cov = np.clip((c[:, None] - r) / edge + 0.5, 0.0, 1.0)
+        ring = np.trapezoid(cov * 2 * np.pi * r, r, axis=1)
+        expected = np.clip(c / edge + 0.5, 0.0, 1.0) + ring
+        with jax.enable_x64(True):
+            got = np.asarray(_tap_area(jnp.asarray(c), edge))
+        np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-9)
+    # The dense gather's discrete area at c = 7.5, edge 1: within 0.3%.
+    _, radii, counts = _disk_offsets(8)
+    discrete = float(np.sum(counts * np.clip(7.5 - radii + 0.5, 0.0, 1.0)))
+    assert abs(float(_tap_area(jnp.float32(7.5), 1.0)) / discrete - 1) < 3e-3
+
+
+def test_bounded_taps_approach_the_exact_gather_on_a_smooth_image():
+    """On a smooth image and one depth (no silhouettes) the spiral estimates
+    the same disk integral as the dense gather: more taps, closer to it."""
+    cam, gb = _scene(np.full((24, 32), 0.8, np.float32))  # CoC 2.0 px
+    x = np.linspace(0, 4 * np.pi, 32)
+    y = np.linspace(0, 3 * np.pi, 24)
+    color = 0.5 + 0.25 * np.sin(x)[None, :] + 0.2 * np.cos(y)[:, None]
+    color = np.repeat(color[..., None], 3, axis=-1).astype(np.float32)
+    params = DoFParams(aperture_radius=0.08, focus_distance=3.0)
+    run = jax.jit(lambda c, cfg: dof(gb, cam, c, params, config=cfg), static_argnums=1)
+    exact = np.asarray(run(color, EXACT))[4:-4, 4:-4]
+    change = np.abs(exact - color[4:-4, 4:-4]).mean()
+    errs = [
+        np.abs(
+            np.asarray(run(color, DoFConfig(max_radius_px=5, taps=n)))[4:-4, 4:-4]
+            - exact
+        ).mean()
+        for n in (8, 48)
+    ]
+    # Measured 0.074 and 0.066 of the blur's change (what is left: the
+    # bilinear taps' own smoothing and the continuous vs the discrete disk).
+    assert errs[1] < errs[0] and errs[1] < 0.1 * change, (errs, change)
+
+
 # -- gradients -----------------------------------------------------------------
 
 
@@ -208,12 +276,21 @@ def _from_vector(v):
     return DoFParams(**{f: v[i] for i, f in enumerate(_FIELDS)})
 
 
-def test_gradients_match_finite_differences_in_float64():
+@pytest.mark.parametrize(
+    "taps",
+    # The exact gather's check is in `make test-slow` (default-suite budget).
+    [48, pytest.param(None, marks=pytest.mark.slow)],
+    ids=["taps-48", "exact"],
+)
+def test_gradients_match_finite_differences_in_float64(taps):
+    # Away from kinks: no CoC at the clamp (|CoC| <= 0.6 px < 2), the frame's
+    # largest CoC (the spiral's scale) at one pixel, no tap of the spiral on
+    # an integer offset at these lenses.
     with jax.enable_x64(True):
         cam, gb = _layered(14, 18, near=0.8, far=5.0, sky_rows=2)
         cam, gb = to_float64(cam), to_float64(gb)
         color = jnp.asarray(_texture(14, 18), jnp.float64)
-        config = DoFConfig(max_radius_px=2)
+        config = DoFConfig(max_radius_px=2, taps=taps)
         params = DoFParams(
             aperture_radius=jnp.float64(0.05),
             focus_distance=jnp.float64(2.0),
@@ -247,8 +324,16 @@ def test_gradients_match_finite_differences_in_float64():
 # -- hostile input -------------------------------------------------------------
 
 
-@pytest.mark.parametrize("size", [(1, 1), (7, 9)])
-def test_hostile_gbuffers_give_finite_values_and_gradients(size):
+@pytest.mark.parametrize(
+    "size, taps",
+    [
+        ((1, 1), 48),
+        ((7, 9), 48),
+        pytest.param((7, 9), None, marks=pytest.mark.slow),
+    ],
+    ids=["1x1-taps", "7x9-taps", "7x9-exact"],
+)
+def test_hostile_gbuffers_give_finite_values_and_gradients(size, taps):
     h, w = size
     z = np.full((h, w), 2.0, np.float32)
     flat = z.reshape(-1)
@@ -261,7 +346,8 @@ def test_hostile_gbuffers_give_finite_values_and_gradients(size):
     color = _texture(h, w)
 
     def loss(v, c):
-        out = dof(gb, cam, c, _from_vector(v), config=DoFConfig(max_radius_px=2))
+        config = DoFConfig(max_radius_px=2, taps=taps)
+        out = dof(gb, cam, c, _from_vector(v), config=config)
         return jnp.sum(out), out
 
     params = DoFParams(aperture_radius=0.05, focus_distance=1.0)
@@ -347,6 +433,12 @@ def test_bad_input_names_the_argument():
         DoFConfig(max_radius_px=0)
     with raises_named("downsample"):
         DoFConfig(downsample=3)
+    with raises_named("taps"):
+        DoFConfig(taps=4)
+    with raises_named("taps"):
+        DoFConfig(taps=48.0)
+    with raises_named("taps"):
+        DoFConfig(taps=True)
     with raises_named("params"):
         dof(gb, cam, color, ssfx.ao.GTAOParams())
     with raises_named("key"):

@@ -10,7 +10,9 @@ Regenerate with
 
 The threshold is the mean absolute error measured at commit time with a 30%
 margin (mitsuba-style per-scene thresholds); the pinhole image itself is the
-baseline the effect must beat.
+baseline the effect must beat. The reference's own noise: its stderr layer
+averages 0.0023, so noise alone gives an MAE of about 0.0019
+(`sqrt(2/pi)` times it) and a mean squared error of 1.2e-5.
 """
 
 from __future__ import annotations
@@ -26,17 +28,24 @@ import pytest
 
 import ssfx.testing
 from data_gen.dof import read_dof_settings
-from ssfx.dof import DoFConfig, DoFParams, dof
+from ssfx.dof import DEFAULT_TAPS, DoFConfig, DoFParams, dof
 
 FRAME = Path(__file__).parent / "references" / "dof_depth_range" / "frame_0000"
 RESOLUTION = (64, 48)
 SPP = 4096
 PASSES = 8
 
-#: MAE of `dof` at the reference's lens and default blend parameters, and of
-#: the pinhole input, on the committed frame (`python -m
-#: tests.test_dof_references` prints them).
-MEASURED_MAE = {"dof": 0.0068, "dof_mip2": 0.0071, "pinhole": 0.0108}
+#: MAE of `dof` at the reference's lens and default blend parameters (the
+#: default 48-tap spiral, and the exact dense gather), and of the pinhole
+#: input, on the committed frame (`python -m tests.test_dof_references`
+#: prints them).
+MEASURED_MAE = {
+    "dof": 0.0064,
+    "dof_mip2": 0.0072,
+    "dof_exact": 0.0068,
+    "dof_exact_mip2": 0.0071,
+    "pinhole": 0.0108,
+}
 
 
 def _render(out: Path, *, resolution, spp: int, seed: int) -> Path:
@@ -82,8 +91,17 @@ def test_committed_reference_is_what_it_says(ssfx_reference):
     assert frame.meta["spp"] == SPP and frame.meta["resolution"] == list(RESOLUTION)
 
 
-@pytest.mark.parametrize("downsample", [1, 2])
-def test_dof_matches_the_thin_lens_reference(downsample, ssfx_reference):
+@pytest.mark.parametrize(
+    "downsample, taps",
+    [
+        (1, DEFAULT_TAPS),
+        (2, DEFAULT_TAPS),
+        (1, None),
+        pytest.param(2, None, marks=pytest.mark.slow),
+    ],
+    ids=["taps", "taps-mip2", "exact", "exact-mip2"],
+)
+def test_dof_matches_the_thin_lens_reference(downsample, taps, ssfx_reference):
     frame = ssfx_reference.frame(FRAME)
     beauty, target, lens = _inputs(frame)
     out = np.asarray(
@@ -92,10 +110,11 @@ def test_dof_matches_the_thin_lens_reference(downsample, ssfx_reference):
             frame.camera,
             beauty,
             lens,
-            config=DoFConfig(downsample=downsample),
+            config=DoFConfig(downsample=downsample, taps=taps),
         )
     )
-    name = "dof" if downsample == 1 else f"dof_mip{downsample}"
+    name = "dof" if taps is not None else "dof_exact"
+    name += "" if downsample == 1 else f"_mip{downsample}"
     ssfx_reference.check(
         out,
         FRAME / "ref_dof.exr",
@@ -178,12 +197,21 @@ def test_fit_recovers_aperture_and_focus_at_128x96(tmp_path):
 if __name__ == "__main__":  # print the table MEASURED_MAE comes from
     frame = ssfx.testing.load_frame(FRAME)
     beauty, target, lens = _inputs(frame)
+    stderr = frame.layers("dof")["stderr"][..., :3]
+    noise = float((stderr**2).mean())
+    print(f"reference noise: mean stderr {stderr.mean():.4f}, mean se^2 {noise:.2e}")
     print(f"pinhole MAE {_mae(beauty, target):.4f}")
-    for k in (1, 2, 4):
-        out = dof(
-            frame.gbuffer, frame.camera, beauty, lens, config=DoFConfig(downsample=k)
-        )
-        print(f"dof downsample={k} MAE {_mae(out, target):.4f}")
+    for taps in (None, 16, 32, DEFAULT_TAPS, 64):
+        for k in (1, 2, 4):
+            config = DoFConfig(downsample=k, taps=taps)
+            out = np.asarray(
+                dof(frame.gbuffer, frame.camera, beauty, lens, config=config)
+            )
+            mse = float(((out - target) ** 2).mean())
+            print(
+                f"dof taps={taps} downsample={k} MAE {_mae(out, target):.5f} "
+                f"bias^2 {mse - noise:.3e} (MSE less the reference's noise)"
+            )
 
 
 def test_task_loads_the_frame_and_applies(ssfx_reference, tmp_path):
