@@ -12,9 +12,17 @@ pass, so that ratio is the cost of the gradient over the forward pass.
 
 Gradients are reverse mode, of `sum(ct * AV)` with a fixed random cotangent,
 with respect to every Params field and the depth map.
+
+HBAO's march has a hand-written backward pass; `ao.hbao.steps<N>.grad` time
+it at several step counts (4 directions, blur on) and
+`ao.hbao.steps<N>.grad_autodiff` time JAX's own gradient of the same forward
+pass (the march before the hand-written pass) in the same run, with the
+`steps<N>` forward pass as the baseline of both.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import equinox as eqx
 import jax
@@ -27,6 +35,7 @@ from ssfx.ao import (
     SAOParams,
     SSAOConfig,
     SSAOParams,
+    _hbao,
     hbao,
     sao,
     ssao,
@@ -47,6 +56,8 @@ _HBAO_LEVELS = (
     ("low", HBAOConfig(directions=4, steps=4), 16),
     ("high", HBAOConfig(directions=8, steps=4), 32),
 )
+#: HBAO step counts of the gradient-vs-steps cases (4 directions each).
+_HBAO_STEPS = (2, 4, 8, 16)
 #: SAO: 8 and 11 spiral taps (11 is the SAOConfig default, the reference
 #: shader's `NUM_SAMPLES`), and 11 taps without the depth pyramid
 #: (`mip_levels=0`): what reading coarse levels costs or saves here.
@@ -55,7 +66,10 @@ _SAO_LEVELS = (
     ("high", SAOConfig(), 11),
     ("high_mip0", SAOConfig(mip_levels=0), 11),
 )
-_TAPS = sorted({t for _, _, t in _SSAO_LEVELS + _HBAO_LEVELS + _SAO_LEVELS})
+_TAPS = sorted(
+    {t for _, _, t in _SSAO_LEVELS + _HBAO_LEVELS + _SAO_LEVELS}
+    | {4 * s for s in _HBAO_STEPS}
+)
 
 
 # -- baseline: a bare gather ------------------------------------------------------
@@ -122,3 +136,66 @@ for _level, _config, _taps in _HBAO_LEVELS:
     _register(hbao, "hbao", HBAOParams(), _level, _config, _taps)
 for _level, _config, _taps in _SAO_LEVELS:
     _register(sao, "sao", SAOParams(), _level, _config, _taps)
+
+
+# -- HBAO's gradient against its step count ---------------------------------------
+
+
+@contextlib.contextmanager
+def _hbao_strategy(name):
+    """Trace `hbao` with another accumulation strategy (`_hbao._STRATEGIES`)."""
+    saved = _hbao._ACCUMULATE
+    _hbao._ACCUMULATE = name
+    try:
+        yield
+    finally:
+        _hbao._ACCUMULATE = saved
+
+
+def _register_hbao_steps(steps: int) -> None:
+    config = HBAOConfig(directions=4, steps=steps)
+    info = {"taps": 4 * steps, **_config_dict(config)}
+    forward = f"ao.hbao.steps{steps}"
+
+    @benchmark(
+        forward,
+        baseline=f"ao.baseline.gather_{4 * steps}",
+        config=info,
+        description=f"`hbao` forward, 4 directions x {steps} steps",
+    )
+    def _forward(ctx: Context) -> Case:
+        cam, gb = _scenes.scene(ctx.width, ctx.height)
+        params = HBAOParams()
+        return Case(lambda g, c, p: hbao(g, c, p, config=config), (gb, cam, params))
+
+    for suffix, strategy, what in (
+        ("grad", _hbao._ACCUMULATE, "hand-written backward pass"),
+        ("grad_autodiff", "loop", "JAX's gradient of the checkpointed loop"),
+    ):
+
+        @benchmark(
+            f"{forward}.{suffix}",
+            baseline=forward,
+            config={**info, "wrt": "every Params field and view_z", "vjp": what},
+            description=f"`hbao` gradient, {what} (ratio: over its forward)",
+        )
+        def _grad(ctx: Context, strategy=strategy) -> Case:
+            cam, gb = _scenes.scene(ctx.width, ctx.height)
+
+            def loss(p, view_z, g, c, ct):
+                g = eqx.tree_at(lambda b: b.view_z, g, view_z)
+                return jnp.sum(ct * hbao(g, c, p, config=config))
+
+            grad = jax.grad(loss, argnums=(0, 1))
+
+            def traced(*args):
+                with _hbao_strategy(strategy):
+                    return grad(*args)
+
+            return Case(
+                traced, (HBAOParams(), gb.view_z, gb, cam, cotangent(ctx.shape))
+            )
+
+
+for _steps in _HBAO_STEPS:
+    _register_hbao_steps(_steps)

@@ -19,7 +19,12 @@ from ._ao_scenes import (
     to_float64,
     with_view_z,
 )
-from .helpers import plane_gbuffer, raises_named, tilted_camera
+from .helpers import (
+    check_directional_derivative,
+    plane_gbuffer,
+    raises_named,
+    tilted_camera,
+)
 
 
 def _jit(config):
@@ -113,6 +118,77 @@ def test_gradients_match_finite_differences_in_float64():
             view_z,
             fields=_FIELDS,
         )
+
+
+def _gradients(gb, cam, params, config, radius):
+    """Reverse-mode gradients of `u . hbao` w.r.t. Params, depth and normal."""
+    u = jnp.asarray(np.random.default_rng(2).standard_normal(cam.shape))
+
+    def scalar(p, z, n):
+        g = eqx.tree_at(lambda b: (b.view_z, b.normal), gb, (z, n))
+        return jnp.sum(u * hbao(g, cam, p, radius=radius, config=config))
+
+    return jax.jit(scalar), jax.jit(jax.grad(scalar, argnums=(0, 1, 2)))
+
+
+@pytest.mark.slow  # float64 compiles of both gradients: in `make test-slow`
+@pytest.mark.parametrize("scene", ["hostile", "crease"])
+def test_hand_written_backward_pass_matches_autodiff(monkeypatch, scene):
+    # The march's hand-written VJP against JAX's gradient of the same forward
+    # pass, float64, on a hostile G-buffer (sky row, 1e4 depth steps, zero and
+    # random normals, a tilted view, taps off every border; the small
+    # projected radius puts consecutive steps on one pixel: ties in the
+    # horizon chain) and on the crease (grazing floor, a wall, sky).
+    from ssfx.ao import _hbao
+
+    if scene == "hostile":
+        cam, gb = hostile_scene(13, 11)
+    else:
+        cam, gb, _, _ = crease_scene(13, 11)
+    with jax.enable_x64(True):
+        cam, gb = to_float64(cam), to_float64(gb)
+        config = HBAOConfig(directions=3, steps=4, blur_passes=0)
+        params = to_float64(HBAOParams(power=1.3, softness=0.05))
+        args = (params, jnp.where(gb.sky, 3.0, gb.view_z), gb.normal)
+        assert _hbao._ACCUMULATE == "custom_vjp"
+        _, grad = _gradients(gb, cam, params, config, 0.5)
+        custom = grad(*args)
+        monkeypatch.setattr(_hbao, "_ACCUMULATE", "loop")
+        _, grad = _gradients(gb, cam, params, config, 0.5)
+        autodiff = grad(*args)
+    for name in _FIELDS:
+        np.testing.assert_allclose(
+            getattr(custom[0], name), getattr(autodiff[0], name), rtol=1e-9,
+            atol=1e-12, err_msg=name,
+        )  # fmt: skip
+    for a, b, name in zip(custom[1:], autodiff[1:], ("view_z", "normal"), strict=True):
+        assert bool(jnp.all(jnp.isfinite(a))), name
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=name)
+    assert (
+        float(jnp.max(jnp.abs(custom[1]))) > 0
+        and float(jnp.max(jnp.abs(custom[2]))) > 0
+    )
+
+
+@pytest.mark.slow  # a float64 gradient compile: in `make test-slow`
+def test_normal_gradient_matches_finite_differences_in_float64():
+    # Params and depth are checked above (`check_gradients`); the normal here.
+    cam, gb, _, _ = crease_scene(13, 11)
+    with jax.enable_x64(True):
+        cam, gb = to_float64(cam), to_float64(gb)
+        config = HBAOConfig(directions=3, steps=4, blur_passes=0)
+        params = to_float64(HBAOParams(angle_bias=0.05))
+        z = jnp.where(gb.sky, 3.0, gb.view_z)
+        value, grad = _gradients(gb, cam, params, config, 1.0)
+        rng = np.random.default_rng(3)
+        for _ in range(2):
+            d = jnp.asarray(rng.standard_normal(gb.normal.shape))
+            d = d / jnp.linalg.norm(d)
+            check_directional_derivative(
+                lambda t, d=d: value(params, z, gb.normal + t * d),
+                lambda t, d=d: jnp.vdot(grad(params, z, gb.normal + t * d)[2], d),
+                eps=1e-6, rtol=1e-4, atol=1e-7, what="normal",
+            )  # fmt: skip
 
 
 @pytest.mark.parametrize(

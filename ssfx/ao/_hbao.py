@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -129,50 +130,96 @@ def _frame(geometry, camera, radius, noise) -> _Frame:
     )  # fmt: skip
 
 
-def _direction(geometry, camera, radius, params, config, fr: _Frame, cos_k, sin_k):
+class _Par(NamedTuple):
+    """The scalar inputs of the per-sample maths (all differentiable)."""
+
+    cos_b: Array  # cos and sin of the angle bias
+    sin_b: Array
+    radius: Array  # world units, multiplier applied
+    softness: Array
+
+
+def _par(params: HBAOParams, radius) -> _Par:
+    bias = params.angle_bias
+    return _Par(jnp.cos(bias), jnp.sin(bias), radius, params.softness)
+
+
+def _offset(q, fr: _Frame):
+    """`X = Q - P` of a fetched tap and the dot products the maths reads."""
+    xx, xy, xz = q[0] - fr.px, q[1] - fr.py, q[2] - fr.pz
+    x2 = xx * xx + xy * xy + xz * xz
+    xv = xx * fr.vx + xy * fr.vy + xz * fr.vz
+    xn = xx * fr.nx + xy * fr.ny + xz * fr.nz
+    return (xx, xy, xz), x2, xv, xn
+
+
+def _slice_terms(x2, xv, xn, vn, cos_b, sin_b, radius, softness, *, falloff):
+    """Elevation above the biased tangent and falloff weight of a tap, from
+    `|X|^2`, `X.V`, `X.n`, `V.n` (Bavoil 2008, Sec. 3)."""
+    length = safe_sqrt(x2)
+    sin_h = safe_div(xv, length)
+    # Tangent of the sample's own slice (span of V and X): T = (V.n) X -
+    # (X.n) V, so sin t = V.T / |T|. Per sample rather than per direction,
+    # so that pixel-centre snapping never tilts a plane above its tangent.
+    t2 = vn * vn * x2 - 2.0 * vn * xn * xv + xn * xn
+    sin_t = safe_div(vn * xv - xn, safe_sqrt(t2))
+    cos_t = safe_sqrt(1.0 - sin_t * sin_t)
+    elevation = sin_h - (sin_t * cos_b + cos_t * sin_b)
+    weight = C.soft_falloff(length, radius, falloff, softness)
+    return elevation, weight
+
+
+def _sample(code, pixel, camera, fr: _Frame, par: _Par, falloff):
+    """Elevation and weight of one tap: `(elevation, weight, valid)`.
+
+    `code` is the tap's gathered `depth_code`, `pixel` its `S.PixelIndex`;
+    the elevation is `_NO_HORIZON` where the tap cannot raise the horizon
+    (off-screen, sky, the centre itself).
+    """
+    q = S.point_at_pixel(code, pixel, camera)
+    _, x2, xv, xn = _offset(q, fr)
+    elevation, weight = _slice_terms(x2, xv, xn, fr.vn, *par, falloff=falloff)
+    usable = (q.valid > 0) & ~q.sky & (x2 > 0)
+    return jnp.where(usable, elevation, _NO_HORIZON), weight, q.valid
+
+
+def _tap_pixel(camera, steps, fr: _Frame, dir_x, dir_y, j):
+    """The pixel of step `j` (a Python int or a traced integer) of a direction.
+
+    First step one pixel out (never the centre's own pixel), the rest spread
+    over the projected radius, jittered per pixel. Piecewise constant in every
+    input (a nearest fetch): no gradient flows through the tap positions.
+    """
+    h, w = camera.shape
+    d = 1.0 + fr.span_px * ((j + fr.jitter) / steps)
+    return S.pixel_index(fr.cx + d * dir_x, fr.cy + d * dir_y, w, h)
+
+
+def _rotated(fr: _Frame, cos_k, sin_k):
+    """Direction k rotated by the pixel's noise angle (no trigonometry here)."""
+    return cos_k * fr.cos_r - sin_k * fr.sin_r, sin_k * fr.cos_r + cos_k * fr.sin_r
+
+
+def _direction(depth_code, camera, par: _Par, config, fr: _Frame, cos_k, sin_k):
     """Attenuated horizon occlusion of one direction (or a trailing axis of them).
 
     Returns `(occlusion, valid)`: Bavoil's `sum_j W_j (sin h_j - sin h_{j-1})`
     over the steps that raise the horizon, and 1.0 where the direction's first
     step lies on-screen (else the direction is dropped).
     """
-    # Direction k rotated by the pixel's noise angle (no trigonometry here).
-    dir_x = cos_k * fr.cos_r - sin_k * fr.sin_r
-    dir_y = sin_k * fr.cos_r + cos_k * fr.sin_r
+    dir_x, dir_y = _rotated(fr, cos_k, sin_k)
     horizon = jnp.zeros_like(dir_x)
     occlusion = jnp.zeros_like(dir_x)
     valid_first = None
-    cos_b, sin_b = jnp.cos(params.angle_bias), jnp.sin(params.angle_bias)
     for j in range(config.steps):
-        # First step one pixel out (never the centre's own pixel), the rest
-        # spread over the projected radius, jittered per pixel.
-        d = 1.0 + fr.span_px * ((j + fr.jitter) / config.steps)
-        q = S.fetch_view_position(
-            geometry, camera, fr.cx + d * dir_x, fr.cy + d * dir_y
-        )
+        pixel = _tap_pixel(camera, config.steps, fr, dir_x, dir_y, j)
+        code = jnp.take(depth_code, pixel.flat, mode="clip")
+        elevation, weight, valid = _sample(code, pixel, camera, fr, par, config.falloff)
         if valid_first is None:
-            valid_first = q.valid
-        xx, xy, xz = q.x - fr.px, q.y - fr.py, q.z - fr.pz
-        x2 = xx * xx + xy * xy + xz * xz
-        xv = xx * fr.vx + xy * fr.vy + xz * fr.vz
-        xn = xx * fr.nx + xy * fr.ny + xz * fr.nz
-        length = safe_sqrt(x2)
-        sin_h = safe_div(xv, length)
-        # Tangent of the sample's own slice (span of V and X): T = (V.n) X -
-        # (X.n) V, so sin t = V.T / |T|. Per sample rather than per direction,
-        # so that pixel-centre snapping never tilts a plane above its tangent.
-        t2 = fr.vn * fr.vn * x2 - 2.0 * fr.vn * xn * xv + xn * xn
-        sin_t = safe_div(fr.vn * xv - xn, safe_sqrt(t2))
-        cos_t = safe_sqrt(1.0 - sin_t * sin_t)
-        elevation = sin_h - (sin_t * cos_b + cos_t * sin_b)
-        usable = (q.valid > 0) & ~q.sky & (x2 > 0)
-        elevation = jnp.where(usable, elevation, _NO_HORIZON)
-        weight = C.soft_falloff(length, radius, config.falloff, params.softness)
+            valid_first = valid
         # Materialise the step's terms before the horizon chain, so that XLA
         # does not re-fuse earlier steps' arithmetic into the chain's gradient
-        # (measured ~30% off the gradient at 1 x 4 steps). The gradient still
-        # grows faster than linearly in `steps` (512x512, blur off: 16 x 1
-        # ~0.4 s, 1 x 16 ~2 s), so prefer directions over steps when fitting.
+        # (measured ~30% off the autodiff gradient at 1 x 4 steps).
         elevation, weight = jax.lax.optimization_barrier((elevation, weight))
         # Bavoil 2008, Eq. 4 with per-sample attenuation: each rise of the
         # horizon is weighted by W of the sample that raised it.
@@ -182,44 +229,242 @@ def _direction(geometry, camera, radius, params, config, fr: _Frame, cos_k, sin_
     return occlusion * valid_first, valid_first
 
 
-def _accumulate_vectorised(geometry, camera, radius, params, config, noise):
-    """All directions at once on a trailing axis `(h, w, directions)`."""
-    fr = _frame(geometry, camera, radius, noise).expand()
+def _directions(config) -> Array:
+    """`(directions, 2)` table of the unrotated directions' cos and sin."""
     angles = 2.0 * np.pi * np.arange(config.directions) / config.directions
-    cos_k = jnp.asarray(np.cos(angles), jnp.float32)
-    sin_k = jnp.asarray(np.sin(angles), jnp.float32)
-    occ, valid = _direction(geometry, camera, radius, params, config, fr, cos_k, sin_k)
+    return jnp.asarray(np.stack([np.cos(angles), np.sin(angles)], -1), jnp.float32)
+
+
+def _accumulate_vectorised(geometry, camera, par, config, noise):
+    """All directions at once on a trailing axis `(h, w, directions)`."""
+    fr = _frame(geometry, camera, par.radius, noise).expand()
+    table = _directions(config)
+    occ, valid = _direction(
+        geometry.depth_code, camera, par, config, fr, table[:, 0], table[:, 1]
+    )
     return jnp.sum(occ, axis=-1), jnp.sum(valid, axis=-1)
 
 
 _maybe_checkpoint = jax.checkpoint
 
 
-def _accumulate_loop(geometry, camera, radius, params, config, noise):
+def _march_loop(depth_code, camera, par, config, fr):
     """One direction per `fori_loop` step (steps unrolled), body checkpointed."""
-    fr = _frame(geometry, camera, radius, noise)
-    angles = 2.0 * np.pi * np.arange(config.directions) / config.directions
-    table = jnp.asarray(np.stack([np.cos(angles), np.sin(angles)], -1), jnp.float32)
+    table = _directions(config)
 
     @_maybe_checkpoint
     def body(k, carry):
         occ_sum, valid_sum = carry
         occ, valid = _direction(
-            geometry, camera, radius, params, config, fr, table[k, 0], table[k, 1]
+            depth_code, camera, par, config, fr, table[k, 0], table[k, 1]
         )
         return occ_sum + occ, valid_sum + valid
 
-    zero = jnp.zeros(geometry.view_z.shape, geometry.view_z.dtype)
+    zero = jnp.zeros(fr.px.shape, fr.px.dtype)
     return jax.lax.fori_loop(0, config.directions, body, (zero, zero))
 
 
+def _accumulate_loop(geometry, camera, par, config, noise):
+    """`_march_loop`, differentiated by JAX."""
+    fr = _frame(geometry, camera, par.radius, noise)
+    return _march_loop(geometry.depth_code, camera, par, config, fr)
+
+
+# -- the hand-written backward pass of the march ----------------------------------
+#
+# Why JAX's own gradient is slow: the horizon chain `h_j = max(e_j, h_{j-1})`
+# makes XLA re-fuse the chain of maxima, and the select pairs of `max`'s
+# derivative, into every step's gradient. In the optimised HLO of the
+# gradient (4 directions, blur off, 64x64) the `maximum` ops grow 28 -> 66 ->
+# 190 and the `select` ops 463 -> 931 -> 2059 for 2 -> 4 -> 8 steps, while
+# the gathers stay at 2 per step: the time grows quadratically in `steps`,
+# and the checkpointed body keeps every step's intermediates of a direction.
+#
+# The occlusion of a direction is a sum over the taps that raise its horizon,
+# `occ = sum_j r_j W_j (e_j - h_{j-1})` with `r_j = [e_j > h_{j-1}]` piecewise
+# constant and `h_{j-1}` the elevation of the previous raising tap (or 0):
+#
+#     d occ = sum_j r_j [(e_j - h_{j-1}) dW_j + W_j de_j - W_j de_prev(j)].
+#
+# The backward pass replays the march one step at a time: the step's tap is
+# re-fetched, `(e_j, W_j)` recomputed and pulled back with the cotangents
+# `(r_j W_j, r_j (e_j - h_{j-1}))`; the last term, owed to the previous
+# raising tap, is paid from a carried copy of that tap's unit pull-back (the
+# pending raiser), and a tap's depth cotangent is scattered once, when it
+# stops being the pending raiser. Nothing is stored per step: memory is
+# O(h w) at any step count and time linear in it. At a tie `e_j == h_{j-1}`
+# (two steps on one pixel) JAX splits `max`'s derivative in halves and this
+# pass gives it all to the earlier tap: the two taps are the same function of
+# the same depths, so the gradients agree.
+#
+# The pull-back is reduced by hand to what the per-sample maths depends on
+# (`_slice_terms` of `|X|^2, X.V, X.n, V.n` and the four scalars): the tap's
+# depth, the centre's depth (`P = view_z ray`; `V = -P/|P|` does not depend
+# on it), the normal. Pulling back through every `_Frame` field instead
+# compiled to 75 fusions per step (XLA duplicates a pull-back per output) and
+# ran at 13x the forward pass.
+
+
+class _Surface(NamedTuple):
+    """The fields of `S.ViewGeometry` that `_frame` reads."""
+
+    view_z: Array
+    position: tuple
+    normal: tuple
+    pixel_x: Array
+    pixel_y: Array
+
+
+class _Fixed(NamedTuple):
+    """Inputs of the march that only place taps (no gradient through them)."""
+
+    camera: Camera
+    ray: tuple
+    pixel_x: Array
+    pixel_y: Array
+    noise: Array
+
+
+def _fixed_frame(view_z, normal, par: _Par, fixed: _Fixed) -> _Frame:
+    position = tuple(view_z * r for r in fixed.ray)  # as `S.view_geometry`
+    surface = _Surface(view_z, position, normal, fixed.pixel_x, fixed.pixel_y)
+    return _frame(surface, fixed.camera, par.radius, fixed.noise)
+
+
+def _accumulate_custom_vjp(geometry, camera, par, config, noise):
+    """`_accumulate_loop`'s values, with the hand-written backward pass.
+
+    Differentiable: the depth table (taps), the centre's depth, the normal and
+    `par`. No gradient flows to the camera through the march (the fits tune
+    Params and depth, never the camera).
+    """
+    fixed = _Fixed(camera, geometry.ray, geometry.pixel_x, geometry.pixel_y, noise)
+
+    @jax.custom_vjp
+    def march(depth_code, view_z, normal, par, fixed):
+        fr = _fixed_frame(view_z, normal, par, fixed)
+        return _march_loop(depth_code, fixed.camera, par, config, fr)
+
+    def fwd(*args):
+        return march.fun(*args), args
+
+    def bwd(res, cts):
+        depth_code, view_z, normal, par, fixed = res
+        fr = _fixed_frame(view_z, normal, par, fixed)
+        grads = _march_bwd(depth_code, fr, fixed, par, config, cts[0])
+        return (*grads, jax.tree_util.tree_map(jnp.zeros_like, fixed))
+
+    march.defvjp(fwd, bwd)
+    return march(
+        geometry.depth_code,
+        geometry.view_z,
+        tuple(geometry.normal),
+        par,
+        jax.lax.stop_gradient(fixed),
+    )
+
+
+def _march_bwd(depth_code, fr: _Frame, fixed: _Fixed, par: _Par, config, ct_occ):
+    """Cotangents of `(depth_code, view_z, normal, par)` for `ct_occ`."""
+    camera, ray = fixed.camera, fixed.ray
+    table = _directions(config)
+    shape, dtype = fr.px.shape, fr.px.dtype
+    zero = jnp.zeros(shape, dtype)
+    # The scalars as maps: their cotangents accumulate per pixel and are
+    # summed once at the end (a reduction per step would cost more).
+    scalars = tuple(jnp.broadcast_to(s, shape) for s in par)
+    v, n = (fr.vx, fr.vy, fr.vz), (fr.nx, fr.ny, fr.nz)
+    terms = functools.partial(_slice_terms, falloff=config.falloff)
+
+    def chain(g, x, dq):
+        """Cotangents of `(x2, xv, xn, vn, *par)` to the tap's depth code and
+        `(view_z, n_x, n_y, n_z, *par)` of the centre."""
+        g_x2, g_xv, g_xn, g_vn = g[:4]
+        dx = [
+            2.0 * xi * g_x2 + vi * g_xv + ni * g_xn
+            for xi, vi, ni in zip(x, v, n, strict=True)
+        ]
+        d_code = dx[0] * dq[0] + dx[1] * dq[1] + dx[2] * dq[2]
+        d_z = -(dx[0] * ray[0] + dx[1] * ray[1] + dx[2] * ray[2])  # X = Q - z ray
+        d_n = [
+            xi * g_xn + vi * g_vn for xi, vi in zip(x, v, strict=True)
+        ]  # also vn = V.n
+        return d_code, (d_z, *d_n, *g[4:])
+
+    def direction(k, acc):
+        dir_x, dir_y = _rotated(fr, table[k, 0], table[k, 1])
+        first = _tap_pixel(camera, config.steps, fr, dir_x, dir_y, 0)
+        ct = ct_occ * first.inside.astype(dtype)  # dropped directions: 0
+
+        def step(j, carry):
+            acc_code, acc, horizon, pend_flat, pend_code, pend = carry
+            pixel = _tap_pixel(camera, config.steps, fr, dir_x, dir_y, j)
+            code = jnp.take(depth_code, pixel.flat, mode="clip")
+            q, dq = jax.jvp(
+                lambda c: tuple(S.point_at_pixel(c, pixel, camera)[:3]),
+                (code,),
+                (jnp.ones_like(code),),
+            )
+            x, x2, xv, xn = _offset(q, fr)
+            (elevation, weight), pull = jax.vjp(terms, x2, xv, xn, fr.vn, *scalars)
+            usable = (pixel.inside & (code > 0)) & (x2 > 0)
+            elevation = jnp.where(usable, elevation, _NO_HORIZON)
+            raised = elevation > horizon  # implies usable (horizon >= 0)
+            # The unit pull-backs of e and of W; the step's cotangents are a
+            # combination of the two.
+            unit_code, unit = chain(pull((jnp.ones_like(code), zero)), x, dq)
+            w_code, w_in = chain(pull((zero, jnp.ones_like(code))), x, dq)
+            c_e = jnp.where(raised, ct * weight, 0.0)
+            c_w = jnp.where(raised, ct * (elevation - horizon), 0.0)
+            now_code = c_e * unit_code + c_w * w_code
+            now = tuple(c_e * u + c_w * wi for u, wi in zip(unit, w_in, strict=True))
+            # -W_j de_prev: owed by the pending raiser, which this tap replaces.
+            owed = jnp.where(raised, -ct * weight, 0.0)
+            acc = tuple(
+                a + b + owed * u
+                for a, b, u in zip(acc[:6], now[:6], pend[1:], strict=True)
+            ) + tuple(a + b for a, b in zip(acc[6:], now[6:], strict=True))
+            done = jnp.where(raised, pend_code + owed * pend[0], 0.0)
+            acc_code = acc_code.at[pend_flat].add(done, mode="promise_in_bounds")
+            pend_flat = jnp.where(raised, pixel.flat, pend_flat)
+            pend_code = jnp.where(raised, now_code, pend_code)
+            # `e` depends on the first six inputs only (not radius, softness).
+            pend = tuple(
+                jnp.where(raised, u, p)
+                for u, p in zip((unit_code, *unit[:6]), pend, strict=True)
+            )
+            horizon = jnp.where(raised, elevation, horizon)
+            return acc_code, acc, horizon, pend_flat, pend_code, pend
+
+        acc_code, acc = acc
+        init = (acc_code, acc, zero, jnp.zeros(shape, jnp.int32), zero, (zero,) * 7)
+        acc_code, acc, _, pend_flat, pend_code, _ = jax.lax.fori_loop(
+            0, config.steps, step, init
+        )
+        # The last raiser owes nothing (no later tap replaces it).
+        acc_code = acc_code.at[pend_flat].add(pend_code, mode="promise_in_bounds")
+        return acc_code, acc
+
+    init = (jnp.zeros_like(depth_code), (zero,) * 8)
+    acc_code, acc = jax.lax.fori_loop(0, config.directions, direction, init)
+    d_par = _Par(
+        *(jnp.sum(a).astype(s.dtype) for a, s in zip(acc[4:], par, strict=True))
+    )
+    return acc_code, acc[0], tuple(acc[1:4]), d_par
+
+
+_STRATEGIES = {
+    "vectorised": _accumulate_vectorised,
+    "loop": _accumulate_loop,
+    "custom_vjp": _accumulate_custom_vjp,
+}
 # Measured at 512x512, 8 directions x 4 steps, 2-core CPU shared with other
 # jobs (median ms, forward / gradient w.r.t. depth and Params, two runs each):
 # vectorised over a trailing direction axis 36-64 / 800-1560, `fori_loop` over
 # directions with a checkpointed body 36-37 / 650-1260. The loop is as fast or
-# faster and needs O(h w) memory instead of O(h w directions); it is used.
-_STRATEGIES = {"vectorised": _accumulate_vectorised, "loop": _accumulate_loop}
-_ACCUMULATE = "loop"
+# faster and needs O(h w) memory instead of O(h w directions); its values are
+# used, with the hand-written backward pass (`docs/ao.md`, Performance).
+_ACCUMULATE = "custom_vjp"
 
 
 def hbao(
@@ -289,7 +534,7 @@ def hbao(
     )
     noise = C.tiled_noise(resolve_key(key), camera.shape, channels=2)
     occ, valid = _STRATEGIES[_ACCUMULATE](
-        geometry, camera, radius, params, config, noise
+        geometry, camera, _par(params, radius), config, noise
     )
     av = C.visibility_from_sums(occ, valid)
     av = C.blur(av, geometry, config, params.blur_depth_sigma)
