@@ -89,6 +89,33 @@ def test_alpha_one_returns_the_current_frame():
     np.testing.assert_array_equal(np.asarray(out), np.asarray(frames.color))
 
 
+def test_bands_and_the_scan_equal_frame_by_frame_updates():
+    """`taa_sequence` (the history geometry read from the frames) equals a
+    loop of `taa_update`, and bands of rows (`tile_rows`) the whole frame, bit
+    for bit, with motion and depth changes that make rejection matter."""
+    frames, _ = jittered_sequence(3)
+    rng = np.random.default_rng(3)
+    motion = rng.uniform(-1.5, 1.5, frames.motion.shape).astype(np.float32)
+    scale = rng.uniform(0.9, 1.1, frames.prev_view_z.shape).astype(np.float32)
+    frames = eqx.tree_at(
+        lambda f: (f.motion, f.prev_view_z),
+        frames,
+        (motion, frames.prev_view_z * scale),
+    )
+    whole, banded = TAAConfig(tile_rows=None), TAAConfig(tile_rows=5)
+    params = TAAParams(alpha=0.3)
+    state = taa_init(jax.tree.map(lambda x: x[0], frames))
+    loop = []
+    for t in range(3):
+        out, state = _update(
+            jax.tree.map(lambda x, t=t: x[t], frames), state, params, config=whole
+        )
+        loop.append(np.asarray(out))
+    np.testing.assert_array_equal(np.stack(loop), _sequence(frames, params, whole))
+    np.testing.assert_array_equal(np.stack(loop), _sequence(frames, params, banded))
+    assert float(np.max(np.abs(np.stack(loop) - np.asarray(frames.color)))) > 1e-2
+
+
 def _textured_plane(camera):
     """The plane y = 0 with a smooth colour texture, seen by `camera`."""
     from .helpers import plane_gbuffer
@@ -398,6 +425,8 @@ def test_bad_input_is_named():
         taa_sequence(f0, TAAParams())
     with raises_named("resample"):
         TAAConfig(resample="bicubic")
+    with raises_named("tile_rows"):
+        TAAConfig(tile_rows=0)
 
 
 # -- the neighbourhood boxes ----------------------------------------------------------

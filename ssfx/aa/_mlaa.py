@@ -49,9 +49,9 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from .._bands import row_bands
 from .._camera import Camera
 from .._checks import check_choice, check_int, check_shape
 from .._entry import check_effect_args
@@ -373,42 +373,13 @@ def mlaa(
     tile = config.tile_rows
     if tile is None or image.shape[0] <= tile + 2 * halo:
         return _mlaa(gbuffer, camera, image, params, config)
-    return _row_bands(
-        lambda g, x: _mlaa(g, camera, x, params, config), gbuffer, image, tile, halo
+    return row_bands(
+        lambda t, _: _mlaa(t[0], camera, t[1], params, config),
+        (gbuffer, image),
+        image.shape[0],
+        tile,
+        halo,
     )
-
-
-def _row_bands(fn, gbuffer, image, tile: int, halo: int):
-    """`fn(gbuffer, image)` computed in bands of `tile` output rows.
-
-    Band `i` covers output rows `[s_i, s_i + tile)`, `s_i = min(i tile, h -
-    tile)` (the last band overlaps the one before it instead of running off
-    the image), from the window of `tile + 2 halo` rows around it, moved
-    inside the image at its top and bottom. `fn` of a window equals `fn` of
-    the image on every row at least `halo` rows from a window edge that is
-    not an image edge, which is every row a band keeps.
-    """
-    h = image.shape[0]
-    win = tile + 2 * halo
-    n = -(-h // tile)
-    out_start = np.minimum(np.arange(n) * tile, h - tile)
-    win_start = np.clip(out_start - halo, 0, h - win)
-
-    def rows(x, start):
-        return jax.lax.dynamic_slice_in_dim(x, start, win, axis=0)
-
-    @jax.checkpoint
-    def band(starts):
-        w0, offset = starts
-        g = None if gbuffer is None else jax.tree.map(lambda x: rows(x, w0), gbuffer)
-        out = fn(g, rows(image, w0))
-        return jax.lax.dynamic_slice_in_dim(out, offset, tile, axis=0)
-
-    starts = (jnp.asarray(win_start), jnp.asarray(out_start - win_start))
-    bands = jax.lax.map(band, starts)  # (n, tile, w, 3)
-    full = bands[:-1].reshape((-1,) + bands.shape[2:])
-    last = bands[-1][(n - 1) * tile - out_start[-1] :]
-    return jnp.concatenate([full, last], axis=0)
 
 
 def _mlaa(gbuffer, camera, image, params, config):

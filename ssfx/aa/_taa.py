@@ -32,7 +32,9 @@ All tests are relaxed for gradients: rejections are logistic steps in the
 relative depth and normal differences (width `rejection_softness` times the
 threshold); clamps and the clip are piecewise smooth. A sequence is a
 `lax.scan` (`taa_sequence`) whose body is checkpointed, so reverse mode stores
-one state per frame, not every intermediate.
+one history colour per frame, not every intermediate; each frame is computed
+in bands of rows (`TAAConfig.tile_rows`), so it holds one band's
+intermediates at a time.
 
 Scene motion is not in the motion vectors (they come from depth and the two
 cameras): moving objects are handled by the rejection and the clipping, as in
@@ -48,12 +50,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from .._bands import row_bands
 from .._camera import Camera
 from .._checks import (
     check_bool,
     check_choice,
     check_finite,
     check_floating,
+    check_int,
     check_shape,
     check_type,
 )
@@ -86,7 +90,14 @@ class TAAConfig(eqx.Module):
       component) or `"none"` (no neighbourhood constraint: ghosting).
     - `reject`: disocclusion rejection from depth and normals (default True).
     - `checkpoint`: checkpoint the body of `taa_sequence`'s scan (default
-      True: memory of reverse mode bounded by one state per frame).
+      True: reverse mode stores one history colour per frame, not every
+      intermediate).
+    - `tile_rows`: compute each frame's output in bands of this many rows
+      (default 128; `None`: the whole frame at once), one band after the
+      other and each checkpointed, so that reverse mode holds one band's
+      intermediates at a time (the history is read from the whole previous
+      frame). The output is the same bit for bit; frames of at most
+      `tile_rows + 2` rows are processed whole.
     """
 
     resample: Resample = eqx.field(static=True, default="catmull_rom")
@@ -94,6 +105,7 @@ class TAAConfig(eqx.Module):
     clip: Clip = eqx.field(static=True, default="clip")
     reject: bool = eqx.field(static=True, default=True)
     checkpoint: bool = eqx.field(static=True, default=True)
+    tile_rows: int | None = eqx.field(static=True, default=128)
 
     def __check_init__(self):
         check_choice("resample", self.resample, ("bilinear", "catmull_rom"))
@@ -101,6 +113,8 @@ class TAAConfig(eqx.Module):
         check_choice("clip", self.clip, ("clip", "clamp", "none"))
         check_bool("reject", self.reject)
         check_bool("checkpoint", self.checkpoint)
+        if self.tile_rows is not None:
+            check_int("tile_rows", self.tile_rows, minimum=1)
 
 
 class TAAParams(Params):
@@ -271,11 +285,15 @@ def _catmull_rom_weights(t):
 
 
 def resample(
-    image: Float[Array, "h w c"], pixel_xy: Float[Array, "h w 2"], kind: Resample
-) -> Float[Array, "h w c"]:
-    """`image` read at `pixel_xy` (bilinear or Catmull-Rom, edge-clamped taps)."""
+    image: Float[Array, "h w c"], pixel_xy: Float[Array, "*p 2"], kind: Resample
+) -> Float[Array, "*p c"]:
+    """`image` read at `pixel_xy` (bilinear or Catmull-Rom, edge-clamped taps).
+
+    The output has `pixel_xy`'s leading shape (any number of points).
+    """
     h, w, c = image.shape
     flat = image.reshape(h * w, c)
+    out_shape = pixel_xy.shape[:-1] + (c,)
     sx, sy = pixel_xy[..., 0] - 0.5, pixel_xy[..., 1] - 0.5
     x0, y0 = jnp.floor(sx), jnp.floor(sy)
     fx, fy = sx - x0, sy - y0
@@ -288,9 +306,9 @@ def resample(
             _catmull_rom_weights(fy),
             (-1, 0, 1, 2),
         )
-    out = jnp.zeros((h, w, c), image.dtype)
+    out = jnp.zeros(out_shape, image.dtype)
     for oy, wyk in zip(offsets, wy, strict=True):
-        row = jnp.zeros((h, w, c), image.dtype)
+        row = jnp.zeros(out_shape, image.dtype)
         for ox, wxk in zip(offsets, wx, strict=True):
             row = row + wxk[..., None] * _gather(flat, w, h, ix + ox, iy + oy)
         out = out + wyk[..., None] * row
@@ -302,7 +320,7 @@ def _nearest(image, pixel_xy):
     flat = image.reshape(h * w, -1)
     ix = jnp.floor(pixel_xy[..., 0]).astype(jnp.int32)
     iy = jnp.floor(pixel_xy[..., 1]).astype(jnp.int32)
-    return _gather(flat, w, h, ix, iy).reshape(image.shape)
+    return _gather(flat, w, h, ix, iy).reshape(pixel_xy.shape[:-1] + (flat.shape[1],))
 
 
 # -- the neighbourhood box ------------------------------------------------------------
@@ -345,7 +363,7 @@ def _constrain(history, centre, extent, kind):
 
 
 def _rejection(frame, state, prev_xy, params):
-    h, w = frame.sky.shape
+    h, w = state.sky.shape  # the whole image (`frame` may be a band of it)
     inside = (
         (prev_xy[..., 0] >= 0)
         & (prev_xy[..., 0] <= w)
@@ -388,8 +406,33 @@ def _check_frame_state(frame, state):
 
 
 def _update(frame, state, params, config):
+    h = frame.sky.shape[0]
+    halo = 1  # the 3x3 neighbourhood box; history is read from all of `state`
+    tile = config.tile_rows
+    if tile is None or h <= tile + 2 * halo:
+        out = _output(frame, state, params, config, 0)
+    else:
+        out = row_bands(
+            lambda f, row0: _output(f, state, params, config, row0),
+            frame,
+            h,
+            tile,
+            halo,
+        )
+    new = TAAState(
+        color=out,
+        view_z=frame.view_z,
+        normal=frame.normal,
+        sky=frame.sky,
+        valid=jnp.ones_like(state.valid),
+    )
+    return out, new
+
+
+def _output(frame, state, params, config, row0):
+    """The output rows of `frame`, whose first row is image row `row0`."""
     h, w = frame.sky.shape
-    rows = jnp.arange(h, dtype=frame.color.dtype)[:, None] + 0.5
+    rows = (jnp.arange(h) + row0).astype(frame.color.dtype)[:, None] + 0.5
     cols = jnp.arange(w, dtype=frame.color.dtype)[None, :] + 0.5
     centres = jnp.stack(jnp.broadcast_arrays(cols, rows), axis=-1)
     prev_xy = centres + frame.motion
@@ -406,15 +449,7 @@ def _update(frame, state, params, config):
     alpha = (1.0 - (1.0 - params.alpha) * keep * state.valid)[..., None]
     # Blend in RGB (YCoCg is linear, so the same average), so that alpha = 1
     # returns the current frame bit for bit.
-    out = alpha * frame.color + (1.0 - alpha) * history
-    new = TAAState(
-        color=out,
-        view_z=frame.view_z,
-        normal=frame.normal,
-        sky=frame.sky,
-        valid=jnp.ones_like(state.valid),
-    )
-    return out, new
+    return alpha * frame.color + (1.0 - alpha) * history
 
 
 def taa_update(
@@ -484,7 +519,8 @@ def taa_sequence(
     - `frames`: a `TAAFrame` whose leaves have a leading frame axis `n`
       (`jax.tree.map(lambda *x: jnp.stack(x), *frames)`).
     - `params`, `config`: as `taa_update`; with `config.checkpoint` the scan
-      body is rematerialised in reverse mode (memory: one state per frame).
+      body is rematerialised in reverse mode (memory: one history colour per
+      frame).
     - `state`: the history to start from (default: empty).
 
     **Returns:** `(outputs, state)`: `(n, h, w, 3)` outputs and the final state.
@@ -502,11 +538,35 @@ def taa_sequence(
     _check_frame_state(first, state)
     params = params.checked()
 
-    def body(carry, frame):
-        out, new = _update(frame, carry, params, config)
-        return new, out
+    # The scan carries the history colour alone: the history geometry of
+    # frame t is frame t-1's own (the initial state's at t = 0), read from
+    # `frames`, so reverse mode stores 3 floats per pixel and frame, not 8.
+    def body(carry, t):
+        color, valid = carry
+        frame = jax.tree.map(lambda x: x[t], frames)
+        prev = jax.tree.map(lambda x: x[jnp.maximum(t - 1, 0)], frames)
+
+        def geometry(name):
+            return jnp.where(t == 0, getattr(state, name), getattr(prev, name))
+
+        history = TAAState(
+            color=color,
+            view_z=geometry("view_z"),
+            normal=geometry("normal"),
+            sky=geometry("sky"),
+            valid=valid,
+        )
+        out, new = _update(frame, history, params, config)
+        return (new.color, new.valid), out
 
     if config.checkpoint:
         body = jax.checkpoint(body)
-    state, outputs = jax.lax.scan(body, state, frames)
-    return outputs, state
+    n = frames.color.shape[0]
+    (color, valid), outputs = jax.lax.scan(
+        body, (state.color, state.valid), jnp.arange(n)
+    )
+    last = jax.tree.map(lambda x: x[-1], frames)
+    final = TAAState(
+        color=color, view_z=last.view_z, normal=last.normal, sky=last.sky, valid=valid
+    )
+    return outputs, final
