@@ -241,6 +241,7 @@ def test_tap_area_is_the_disk_split_the_taps_sample():
     assert abs(float(_tap_area(jnp.float32(7.5), 1.0)) / discrete - 1) < 3e-3
 
 
+@pytest.mark.slow  # three compiles: in `make test-slow` (default-suite budget)
 def test_bounded_taps_approach_the_exact_gather_on_a_smooth_image():
     """On a smooth image and one depth (no silhouettes) the spiral estimates
     the same disk integral as the dense gather: more taps, closer to it."""

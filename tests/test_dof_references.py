@@ -96,7 +96,8 @@ def test_committed_reference_is_what_it_says(ssfx_reference):
     [
         (1, DEFAULT_TAPS),
         (2, DEFAULT_TAPS),
-        (1, None),
+        # The exact gather's, in `make test-slow` (default-suite budget).
+        pytest.param(1, None, marks=pytest.mark.slow),
         pytest.param(2, None, marks=pytest.mark.slow),
     ],
     ids=["taps", "taps-mip2", "exact", "exact-mip2"],

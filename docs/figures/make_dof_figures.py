@@ -89,7 +89,7 @@ def taps_figure(out: Path = HERE) -> dict:
     ax.set_title(f"{DEFAULT_TAPS} taps at R = {radius} px (square: the pixel)")
     ax.set_xlabel("dx (px)")
     ax.set_ylabel("dy (px)")
-    for ax, k, label in ((axes[1], 0, "MAE"), (axes[2], 1, "bias^2 (MSE - noise)")):
+    for ax, k, label in ((axes[1], 0, "MAE"), (axes[2], 1, "MSE - noise")):
         ax.plot(
             TAP_COUNTS,
             [result["taps"][n][k] for n in TAP_COUNTS],
@@ -109,7 +109,7 @@ def taps_figure(out: Path = HERE) -> dict:
         ax.set_xscale("log", base=2)
         ax.set_xticks(TAP_COUNTS, [str(n) for n in TAP_COUNTS])
         ax.set_xlabel("taps per pixel")
-        ax.set_title(f"{label} vs thin lens (pinhole {result['pinhole'][k]:.2g})")
+        ax.set_title(f"{label} (pinhole {result['pinhole'][k]:.2g})", fontsize=10)
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "dof_taps.png", dpi=110)
