@@ -567,9 +567,23 @@ class _Segment(NamedTuple):
         return self.k0 + jnp.clip(s, 0.0, 1.0) * self.dk
 
 
+@jax.custom_jvp
 def _value_with_gradient_of(value, surrogate):
-    """`value`, differentiated as `surrogate` (equal to it up to rounding)."""
-    return value + (surrogate - jax.lax.stop_gradient(surrogate))
+    """`value`, differentiated as `surrogate` (equal to it up to rounding).
+
+    A `custom_jvp` rather than `value + (surrogate - stop_gradient(surrogate))`:
+    without a derivative to take, the surrogate is dead code XLA removes, so
+    the forward pass costs what it did before.
+    """
+    del surrogate
+    return value
+
+
+@_value_with_gradient_of.defjvp
+def _value_with_gradient_of_jvp(primals, tangents):
+    value, _ = primals
+    _, d_surrogate = tangents
+    return value, jnp.broadcast_to(d_surrogate, jnp.shape(value)).astype(value.dtype)
 
 
 def _behind(geometry, seg, s, w, h):
