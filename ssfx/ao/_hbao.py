@@ -499,6 +499,12 @@ def hbao(
     samples never raise the horizon (count as unoccluded). A pixel with every
     direction dropped reads 1. Sky pixels output exactly 1.
 
+    Gradients: the march has a hand-written backward pass (`custom_vjp`) that
+    re-fetches each tap instead of storing it: memory O(h w) at any step
+    count, time linear in `steps`. It differentiates with respect to the
+    Params, `radius`, the depth and the normal; no gradient reaches the
+    camera through the taps' positions (only through the shaded points).
+
     **Arguments:**
 
     - `gbuffer`: the frame's G-buffer (`view_z` and `normal` are used).
