@@ -5,9 +5,9 @@
 
 The same registered benchmarks as `python -m benchmarks.run` (nothing here is
 GPU-specific: the cases are jitted JAX programs, and JAX picks the backend),
-run at 1920x1080 only. For each effect the *gradient* benchmark is run, which
-times its forward pass interleaved with it call by call (the forward pass is
-the gradient benchmark's baseline), so both columns come from one run. The
+run at 1920x1080 only. For each effect the *gradient* benchmark is run; where
+its baseline is the forward pass, the two are timed interleaved call by call
+(one run), else the forward benchmark is run on its own right before. The
 gradient is that of a linear loss `sum(ct * effect(...))` with respect to the
 effect's parameters and the G-buffer inputs it reads, as in `benchmarks/`.
 
@@ -33,18 +33,28 @@ from .run import _fmt, discover, machine_info, run, write_results
 
 SIZE = (1920, 1080)
 
-#: (effect, gradient benchmark, published 1080p GPU figure or None).
-#: The gradient benchmark's baseline is the effect's forward benchmark.
-EFFECTS: tuple[tuple[str, str, str | None], ...] = (
-    ("SSAO (high: 16 taps)", "ao.ssao.high.grad", None),
-    ("HBAO (high)", "ao.hbao.high.grad", "HBAO+: 1.26 ms"),
-    ("GTAO (high, denoised)", "gtao.high.grad", "XeGTAO High: 0.56 ms (RTX 2060)"),
-    ("SAO (high)", "ao.sao.high.grad", None),
-    ("SSR (linear, 64 steps)", "ssr.linear.s64.grad", "2 ms"),
-    ("SSR (Hi-Z, 48 iterations)", "ssr.hiz.s48.grad", "2 ms"),
-    ("DoF (CoC up to 8 px)", "dof.r8.grad", None),
-    ("MLAA", "aa.mlaa.grad", "SMAA: 1.3-2.6 ms"),
-    ("TAA (16-frame sequence)", "aa.taa.seq16.grad", "TAA: 1.9 ms per frame"),
+#: (effect, forward benchmark, gradient benchmark, published 1080p GPU figure).
+EFFECTS: tuple[tuple[str, str, str, str | None], ...] = (
+    ("SSAO (high: 16 taps)", "ao.ssao.high", "ao.ssao.high.grad", None),
+    ("HBAO (high)", "ao.hbao.high", "ao.hbao.high.grad", "HBAO+: 1.26 ms"),
+    (
+        "GTAO (high, denoised)",
+        "gtao.high",
+        "gtao.high.grad",
+        "XeGTAO High: 0.56 ms (RTX 2060)",
+    ),
+    ("SAO (high)", "ao.sao.high", "ao.sao.high.grad", None),
+    ("SSR (linear, 64 steps)", "ssr.linear.s64", "ssr.linear.s64.grad", "2 ms"),
+    ("SSR (Hi-Z, 48 iterations)", "ssr.hiz.s48", "ssr.hiz.s48.grad", "2 ms"),
+    ("DoF (48-tap spiral, default)", "dof.taps48", "dof.taps48.grad", None),
+    ("DoF (exact gather, CoC up to 8 px)", "dof.r8", "dof.r8.grad", None),
+    ("MLAA", "aa.mlaa", "aa.mlaa.grad", "SMAA: 1.3-2.6 ms"),
+    (
+        "TAA (16-frame sequence)",
+        "aa.taa.seq16",
+        "aa.taa.seq16.grad",
+        "TAA: 1.9 ms per frame",
+    ),
 )
 
 
@@ -80,7 +90,8 @@ def markdown(rows: list[dict], machine: dict, command: str, size: str) -> str:
     lines += [
         "",
         "Forward: the effect's forward benchmark, timed interleaved with its "
-        "gradient. Memory: XLA's temporaries plus outputs of the compiled "
+        "gradient where that is the gradient's baseline, else in its own run "
+        "just before. Memory: XLA's temporaries plus outputs of the compiled "
         "gradient.",
     ]
     return "\n".join(lines) + "\n"
@@ -119,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--size: width and height must be >= 16, got {args.size!r}")
 
     benches = discover()
-    missing = [name for _, name, _ in EFFECTS if name not in benches]
+    missing = [n for _, f, g, _ in EFFECTS for n in (f, g) if n not in benches]
     if missing:
         raise SystemExit(f"benchmarks.gpu: unknown benchmarks {missing}")
     machine = machine_info()
@@ -130,14 +141,28 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Running {len(EFFECTS)} effects at {width}x{height} on {machine['device']}")
     t0 = time.perf_counter()
     rows = []
-    for effect, name, published in EFFECTS:
-        (row,) = run(
-            [benches[name]],
-            quick=False,
-            reps=args.reps,
-            max_seconds=args.max_seconds,
-            sizes=((width, height),),
-        )
+    for effect, forward, grad, published in EFFECTS:
+
+        def measure(name):
+            (row,) = run(
+                [benches[name]],
+                quick=False,
+                reps=args.reps,
+                max_seconds=args.max_seconds,
+                sizes=((width, height),),
+            )
+            return row
+
+        row = measure(grad)
+        if benches[grad].baseline != forward:  # time the forward pass on its own
+            fwd = measure(forward)
+            row["baseline"] = forward
+            row["baseline_median_ms"] = fwd.get("median_ms")
+            row["ratio"] = (
+                row["median_ms"] / fwd["median_ms"]
+                if row["status"] == fwd["status"] == "ok"
+                else None
+            )
         rows.append({**row, "effect": effect, "published": published})
     total_s = time.perf_counter() - t0
     if hasattr(os, "getloadavg"):
