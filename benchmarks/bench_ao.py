@@ -13,16 +13,15 @@ pass, so that ratio is the cost of the gradient over the forward pass.
 Gradients are reverse mode, of `sum(ct * AV)` with a fixed random cotangent,
 with respect to every Params field and the depth map.
 
-HBAO's march has a hand-written backward pass; `ao.hbao.steps<N>.grad` time
-it at several step counts (4 directions, blur on) and
+HBAO's march has a hand-written backward pass
+(`HBAOConfig(gradient="hand-written")`); `ao.hbao.steps<N>.grad` time it at
+several step counts (4 directions, blur on) and
 `ao.hbao.steps<N>.grad_autodiff` time JAX's own gradient of the same forward
-pass (the march before the hand-written pass) in the same run, with the
-`steps<N>` forward pass as the baseline of both.
+pass (the default) in the same run, with the `steps<N>` forward pass as the
+baseline of both.
 """
 
 from __future__ import annotations
-
-import contextlib
 
 import equinox as eqx
 import jax
@@ -35,7 +34,6 @@ from ssfx.ao import (
     SAOParams,
     SSAOConfig,
     SSAOParams,
-    _hbao,
     hbao,
     sao,
     ssao,
@@ -141,20 +139,13 @@ for _level, _config, _taps in _SAO_LEVELS:
 # -- HBAO's gradient against its step count ---------------------------------------
 
 
-@contextlib.contextmanager
-def _hbao_strategy(name):
-    """Trace `hbao` with another accumulation strategy (`_hbao._STRATEGIES`)."""
-    saved = _hbao._ACCUMULATE
-    _hbao._ACCUMULATE = name
-    try:
-        yield
-    finally:
-        _hbao._ACCUMULATE = saved
-
-
 def _register_hbao_steps(steps: int) -> None:
     config = HBAOConfig(directions=4, steps=steps)
     info = {"taps": 4 * steps, **_config_dict(config)}
+    configs = {
+        "grad": HBAOConfig(directions=4, steps=steps, gradient="hand-written"),
+        "grad_autodiff": config,
+    }
     forward = f"ao.hbao.steps{steps}"
 
     @benchmark(
@@ -168,9 +159,9 @@ def _register_hbao_steps(steps: int) -> None:
         params = HBAOParams()
         return Case(lambda g, c, p: hbao(g, c, p, config=config), (gb, cam, params))
 
-    for suffix, strategy, what in (
-        ("grad", _hbao._ACCUMULATE, "hand-written backward pass"),
-        ("grad_autodiff", "loop", "JAX's gradient of the checkpointed loop"),
+    for suffix, what in (
+        ("grad", "hand-written backward pass"),
+        ("grad_autodiff", "JAX's gradient of the checkpointed loop"),
     ):
 
         @benchmark(
@@ -179,21 +170,16 @@ def _register_hbao_steps(steps: int) -> None:
             config={**info, "wrt": "every Params field and view_z", "vjp": what},
             description=f"`hbao` gradient, {what} (ratio: over its forward)",
         )
-        def _grad(ctx: Context, strategy=strategy) -> Case:
+        def _grad(ctx: Context, config=configs[suffix]) -> Case:
             cam, gb = _scenes.scene(ctx.width, ctx.height)
 
             def loss(p, view_z, g, c, ct):
                 g = eqx.tree_at(lambda b: b.view_z, g, view_z)
                 return jnp.sum(ct * hbao(g, c, p, config=config))
 
-            grad = jax.grad(loss, argnums=(0, 1))
-
-            def traced(*args):
-                with _hbao_strategy(strategy):
-                    return grad(*args)
-
             return Case(
-                traced, (HBAOParams(), gb.view_z, gb, cam, cotangent(ctx.shape))
+                jax.grad(loss, argnums=(0, 1)),
+                (HBAOParams(), gb.view_z, gb, cam, cotangent(ctx.shape)),
             )
 
 

@@ -107,7 +107,12 @@ def test_gradients_match_finite_differences_in_float64():
         cam, gb = to_float64(cam), to_float64(gb)
         # Constant falloff: the smooth range cut (softness) is in play.
         # A 3-tap blur keeps the float64 gradient's compile short.
-        config = HBAOConfig(directions=3, steps=3, falloff="constant", blur_radius=1)
+        # The hand-written backward pass (the autodiff one is checked against
+        # it below).
+        config = HBAOConfig(
+            directions=3, steps=3, falloff="constant", blur_radius=1,
+            gradient="hand-written",
+        )  # fmt: skip
         params = to_float64(
             HBAOParams(radius_multiplier=0.9, angle_bias=0.05, power=1.3, softness=0.05)
         )
@@ -133,14 +138,12 @@ def _gradients(gb, cam, params, config, radius):
 
 @pytest.mark.slow  # float64 compiles of both gradients: in `make test-slow`
 @pytest.mark.parametrize("scene", ["hostile", "crease"])
-def test_hand_written_backward_pass_matches_autodiff(monkeypatch, scene):
+def test_hand_written_backward_pass_matches_autodiff(scene):
     # The march's hand-written VJP against JAX's gradient of the same forward
     # pass, float64, on a hostile G-buffer (sky row, 1e4 depth steps, zero and
     # random normals, a tilted view, taps off every border; the small
     # projected radius puts consecutive steps on one pixel: ties in the
     # horizon chain) and on the crease (grazing floor, a wall, sky).
-    from ssfx.ao import _hbao
-
     if scene == "hostile":
         cam, gb = hostile_scene(13, 11)
     else:
@@ -150,12 +153,15 @@ def test_hand_written_backward_pass_matches_autodiff(monkeypatch, scene):
         config = HBAOConfig(directions=3, steps=4, blur_passes=0)
         params = to_float64(HBAOParams(power=1.3, softness=0.05))
         args = (params, jnp.where(gb.sky, 3.0, gb.view_z), gb.normal)
-        assert _hbao._ACCUMULATE == "custom_vjp"
-        _, grad = _gradients(gb, cam, params, config, 0.5)
-        custom = grad(*args)
-        monkeypatch.setattr(_hbao, "_ACCUMULATE", "loop")
-        _, grad = _gradients(gb, cam, params, config, 0.5)
-        autodiff = grad(*args)
+        hand = HBAOConfig(directions=3, steps=4, blur_passes=0, gradient="hand-written")
+        value, grad = _gradients(gb, cam, params, hand, 0.5)
+        custom, custom_value = grad(*args), value(*args)
+        # Forward mode (`jax.jacfwd` in the fits) needs "autodiff".
+        with pytest.raises(TypeError, match="forward-mode"):
+            jax.jvp(lambda z: value(params, z, gb.normal), (args[1],), (args[1],))
+        value, grad = _gradients(gb, cam, params, config, 0.5)
+        autodiff, autodiff_value = grad(*args), value(*args)
+    assert float(custom_value) == float(autodiff_value)
     for name in _FIELDS:
         np.testing.assert_allclose(
             getattr(custom[0], name), getattr(autodiff[0], name), rtol=1e-9,
@@ -176,7 +182,9 @@ def test_normal_gradient_matches_finite_differences_in_float64():
     cam, gb, _, _ = crease_scene(13, 11)
     with jax.enable_x64(True):
         cam, gb = to_float64(cam), to_float64(gb)
-        config = HBAOConfig(directions=3, steps=4, blur_passes=0)
+        config = HBAOConfig(
+            directions=3, steps=4, blur_passes=0, gradient="hand-written"
+        )
         params = to_float64(HBAOParams(angle_bias=0.05))
         z = jnp.where(gb.sky, 3.0, gb.view_z)
         value, grad = _gradients(gb, cam, params, config, 1.0)
@@ -256,6 +264,8 @@ def test_bad_input_names_the_argument():
         HBAOConfig(falloff="quadratic")
     with raises_named("blur_passes"):
         HBAOConfig(blur_passes=-1)
+    with raises_named("gradient"):
+        HBAOConfig(gradient="manual")
     with raises_named("angle_bias"):
         HBAOParams(angle_bias=jnp.zeros(2))
     with raises_named("config"):

@@ -20,6 +20,9 @@ from .._params import Params, param
 from .._safe import safe_div, safe_sqrt
 from . import _common as C
 
+#: The choices of `HBAOConfig.gradient`.
+GRADIENTS: tuple[str, ...] = ("autodiff", "hand-written")
+
 #: Elevation assigned to samples that cannot raise the horizon (off-screen or
 #: sky): below any `sin h - sin t` (which is >= -2).
 _NO_HORIZON = -4.0
@@ -41,6 +44,14 @@ class HBAOConfig(eqx.Module):
       Default `"smooth"`, whose shape matches the paper's `1 - r^2/R^2` near the
       point and fades to 0 at the radius without a ring.
     - `blur_passes`, `blur_radius`: the depth-aware blur (see `SSAOConfig`).
+    - `gradient`: how the march is differentiated. `"autodiff"` (default):
+      JAX's own derivative, in forward mode (`jax.jvp`, `jax.jacfwd`: the
+      Levenberg-Marquardt fits) and reverse mode. `"hand-written"`: a custom
+      VJP that re-fetches each tap instead of storing it, so reverse-mode
+      memory stays flat in `steps` and time grows linearly (1.3-6x faster
+      than `"autodiff"` at 2-16 steps, 512x512: `docs/ao.md`, Performance).
+      It supports reverse mode only (`jax.grad`, `jax.vjp`), hence not the
+      default. Values are the same bit for bit.
     """
 
     directions: int = eqx.field(static=True, default=8)
@@ -48,6 +59,7 @@ class HBAOConfig(eqx.Module):
     falloff: str = eqx.field(static=True, default="smooth")
     blur_passes: int = eqx.field(static=True, default=1)
     blur_radius: int = eqx.field(static=True, default=2)
+    gradient: str = eqx.field(static=True, default="autodiff")
 
     def __check_init__(self):
         check_int("directions", self.directions, minimum=1)
@@ -55,6 +67,7 @@ class HBAOConfig(eqx.Module):
         check_choice("falloff", self.falloff, C.FALLOFFS)
         check_int("blur_passes", self.blur_passes, minimum=0)
         check_int("blur_radius", self.blur_radius, minimum=0)
+        check_choice("gradient", self.gradient, GRADIENTS)
 
 
 class HBAOParams(Params):
@@ -462,9 +475,9 @@ _STRATEGIES = {
 # jobs (median ms, forward / gradient w.r.t. depth and Params, two runs each):
 # vectorised over a trailing direction axis 36-64 / 800-1560, `fori_loop` over
 # directions with a checkpointed body 36-37 / 650-1260. The loop is as fast or
-# faster and needs O(h w) memory instead of O(h w directions); its values are
-# used, with the hand-written backward pass (`docs/ao.md`, Performance).
-_ACCUMULATE = "custom_vjp"
+# faster and needs O(h w) memory instead of O(h w directions); it is used
+# (`"custom_vjp"` for `HBAOConfig(gradient="hand-written")`: the same values).
+_ACCUMULATE = "loop"
 
 
 def hbao(
@@ -499,11 +512,12 @@ def hbao(
     samples never raise the horizon (count as unoccluded). A pixel with every
     direction dropped reads 1. Sky pixels output exactly 1.
 
-    Gradients: the march has a hand-written backward pass (`custom_vjp`) that
-    re-fetches each tap instead of storing it: memory O(h w) at any step
-    count, time linear in `steps`. It differentiates with respect to the
-    Params, `radius`, the depth and the normal; no gradient reaches the
-    camera through the taps' positions (only through the shaded points).
+    Gradients: `config.gradient="hand-written"` gives the march a
+    hand-written backward pass (reverse mode only) that re-fetches each tap
+    instead of storing it: memory O(h w) at any step count, time linear in
+    `steps`. It differentiates with respect to the Params, `radius`, the depth
+    and the normal; no gradient reaches the camera through the taps'
+    positions (only through the shaded points).
 
     **Arguments:**
 
@@ -539,7 +553,8 @@ def hbao(
         gbuffer, camera, params, HBAOParams, config, HBAOConfig, key, radius
     )
     noise = C.tiled_noise(resolve_key(key), camera.shape, channels=2)
-    occ, valid = _STRATEGIES[_ACCUMULATE](
+    strategy = "custom_vjp" if config.gradient == "hand-written" else _ACCUMULATE
+    occ, valid = _STRATEGIES[strategy](
         geometry, camera, _par(params, radius), config, noise
     )
     av = C.visibility_from_sums(occ, valid)
