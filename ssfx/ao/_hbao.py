@@ -48,8 +48,9 @@ class HBAOConfig(eqx.Module):
       JAX's own derivative, in forward mode (`jax.jvp`, `jax.jacfwd`: the
       Levenberg-Marquardt fits) and reverse mode. `"hand-written"`: a custom
       VJP that re-fetches each tap instead of storing it, so reverse-mode
-      memory stays flat in `steps` and time grows linearly (1.3-6x faster
-      than `"autodiff"` at 2-16 steps, 512x512: `docs/ao.md`, Performance).
+      memory stays flat in `steps` and time grows linearly (2.5-6x faster
+      than `"autodiff"` at 4-16 steps, no faster at 2; 512x512: `docs/ao.md`,
+      Performance).
       It supports reverse mode only (`jax.grad`, `jax.vjp`), hence not the
       default. Values are the same bit for bit.
     """
