@@ -6,8 +6,9 @@ and where the error sits (depth discontinuities vs smooth regions).
 Renders the `depth_range` scene once through the pinhole camera (G-buffer and
 beauty) and once per lens of a small aperture x focus grid through Mitsuba's
 `thinlens` (same spp, seed and pass structure as `data_gen`), runs
-`ssfx.dof.dof` at each lens (default blend parameters; the default 48-tap
-spiral at full resolution and with the 2x mip, and the exact dense gather)
+`ssfx.dof.dof` at each lens (default blend parameters; the 48-tap spiral,
+`dof`, at full resolution and with the 2x mip, and the default exact dense
+gather, `dof_exact`)
 and writes `dof_study.json` plus the figures
 `dof_error_vs_lens.png` and `dof_error_maps.png` to `--out`.
 
@@ -75,7 +76,7 @@ def _edges(view_z: np.ndarray, sky: np.ndarray, width: int = 3) -> np.ndarray:
 def run(out: Path, res=(128, 96), spp=512) -> dict:
     import jax
 
-    from ssfx.dof import DoFConfig, DoFParams, dof
+    from ssfx.dof import SPIRAL_TAPS, DoFConfig, DoFParams, dof
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -84,8 +85,8 @@ def run(out: Path, res=(128, 96), spp=512) -> dict:
     sky = np.asarray(gbuffer.sky)
     edges = _edges(np.asarray(gbuffer.view_z), sky)
     configs = {
-        "dof": DoFConfig(),
-        "dof_mip2": DoFConfig(downsample=2),
+        "dof": DoFConfig(taps=SPIRAL_TAPS),
+        "dof_mip2": DoFConfig(downsample=2, taps=SPIRAL_TAPS),
         "dof_exact": DoFConfig(taps=None),
     }
     runs = {

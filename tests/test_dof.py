@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 import ssfx
-from ssfx.dof import DoFConfig, DoFParams, circle_of_confusion, dof
+from ssfx.dof import SPIRAL_TAPS, DoFConfig, DoFParams, circle_of_confusion, dof
 
 from ._ao_scenes import to_float64
 from .helpers import directional_fd_check, raises_named
 
 #: A small gather keeps the compiles of this file short (CoCs here stay < 5 px).
-#: The default sampling (the bounded-tap spiral); `EXACT` is the dense gather.
+#: The default sampling (the exact dense gather); `TAPS` is the 48-tap spiral.
 CONFIG = DoFConfig(max_radius_px=5)
-EXACT = DoFConfig(max_radius_px=5, taps=None)
+TAPS = DoFConfig(max_radius_px=5, taps=SPIRAL_TAPS)
 
 _FIELDS = (
     "aperture_radius",
@@ -115,8 +115,8 @@ def test_pinhole_aperture_is_the_identity():
     "edge_px, config",
     # The bounded taps keep the focus plane for edge_px <= 2 / sqrt(pi) (a
     # wider rim reaches their sub-pixel taps), the exact gather up to 2.
-    [(1.0, CONFIG), (1.1, CONFIG), (2.0, EXACT)],
-    ids=["taps-1.0", "taps-1.1", "exact-2.0"],
+    [(1.0, CONFIG), (2.0, CONFIG), (1.1, TAPS)],
+    ids=["exact-1.0", "exact-2.0", "taps-1.1"],
 )
 def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px, config):
     # An in-focus block (z = F) in front of a strongly blurred wall and sky.
@@ -131,7 +131,7 @@ def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px, config)
     assert np.std(out[far]) < 0.6 * np.std(color[far])
 
 
-@pytest.mark.parametrize("config", [EXACT, CONFIG], ids=["exact", "taps"])
+@pytest.mark.parametrize("config", [CONFIG, TAPS], ids=["exact", "taps"])
 def test_sharp_foreground_does_not_bleed_onto_the_background(config):
     cam, gb = _layered(near=2.0, far=20.0, sky_rows=0)
     color = np.zeros((24, 32, 3), np.float32)
@@ -252,7 +252,7 @@ def test_bounded_taps_approach_the_exact_gather_on_a_smooth_image():
     color = np.repeat(color[..., None], 3, axis=-1).astype(np.float32)
     params = DoFParams(aperture_radius=0.08, focus_distance=3.0)
     run = jax.jit(lambda c, cfg: dof(gb, cam, c, params, config=cfg), static_argnums=1)
-    exact = np.asarray(run(color, EXACT))[4:-4, 4:-4]
+    exact = np.asarray(run(color, CONFIG))[4:-4, 4:-4]
     change = np.abs(exact - color[4:-4, 4:-4]).mean()
     errs = [
         np.abs(
@@ -279,14 +279,16 @@ def _from_vector(v):
 
 @pytest.mark.parametrize(
     "taps",
-    # The exact gather's check is in `make test-slow` (default-suite budget).
-    [48, pytest.param(None, marks=pytest.mark.slow)],
-    ids=["taps-48", "exact"],
+    # The spiral's check is in `make test-slow` (default-suite budget: its
+    # gradient compiles for 69 s against 8 s for the exact gather's, measured
+    # at load average 7).
+    [None, pytest.param(SPIRAL_TAPS, marks=pytest.mark.slow)],
+    ids=["exact", "taps"],
 )
 def test_gradients_match_finite_differences_in_float64(taps):
-    # Away from kinks: no CoC at the clamp (|CoC| <= 0.6 px < 2), the frame's
-    # largest CoC (the spiral's scale) at one pixel, no tap of the spiral on
-    # an integer offset at these lenses.
+    # Away from kinks: no CoC at the clamp (|CoC| <= 0.6 px < 2); the frame's
+    # largest CoC (the spiral's scale) is the near block's, whose pixels all
+    # move together; no tap of the spiral on an integer offset at this lens.
     with jax.enable_x64(True):
         cam, gb = _layered(14, 18, near=0.8, far=5.0, sky_rows=2)
         cam, gb = to_float64(cam), to_float64(gb)
@@ -300,26 +302,33 @@ def test_gradients_match_finite_differences_in_float64(taps):
             near_transition_px=jnp.float64(0.8),
         )
 
-        def of_params(v):
-            return dof(gb, cam, color, _from_vector(v), config=config)
-
-        directional_fd_check(
-            jax.jit(of_params), _param_vector(params), n_dirs=4, eps=1e-6, rtol=1e-4
-        )
-        # Each field alone (a wrong gradient of one could hide in a sum).
         base = _param_vector(params)
-        along = jax.jit(lambda t, e: of_params(base + t[0] * e))
-        for i in range(len(_FIELDS)):
-            e = jnp.zeros(len(_FIELDS)).at[i].set(1.0)
+
+        # One compiled line through (Params, colour) for every check below (a
+        # compile per check took most of this test's time).
+        @jax.jit
+        def along(t, e_params, e_color):
+            p = _from_vector(base + t[0] * e_params)
+            return dof(gb, cam, color + t[0] * e_color, p, config=config)
+
+        def check(e_params, e_color, **kw):
             directional_fd_check(
-                lambda t, e=e: along(t, e), jnp.zeros(1), n_dirs=1, rtol=1e-4
+                lambda t: along(t, e_params, e_color), jnp.zeros(1), n_dirs=1, **kw
             )
+
+        rng = np.random.default_rng(0)
+        no_color = jnp.zeros_like(color)
+        # Random directions in the Params, then each field alone (a wrong
+        # gradient of one could hide in a sum).
+        for _ in range(2):
+            v = rng.standard_normal(len(_FIELDS))
+            check(jnp.asarray(v / np.linalg.norm(v)), no_color, rtol=1e-4)
+        for i in range(len(_FIELDS)):
+            check(jnp.zeros(len(_FIELDS)).at[i].set(1.0), no_color, rtol=1e-4)
         # And with respect to the colour (the effect is linear in it).
-        directional_fd_check(
-            jax.jit(lambda c: dof(gb, cam, c, params, config=config)),
-            color,
-            n_dirs=2,
-        )
+        for seed in (1, 2):
+            c = np.random.default_rng(seed).standard_normal(color.shape)
+            check(jnp.zeros(len(_FIELDS)), jnp.asarray(c / np.linalg.norm(c)))
 
 
 # -- hostile input -------------------------------------------------------------
@@ -328,11 +337,13 @@ def test_gradients_match_finite_differences_in_float64(taps):
 @pytest.mark.parametrize(
     "size, taps",
     [
-        ((1, 1), 48),
-        ((7, 9), 48),
-        pytest.param((7, 9), None, marks=pytest.mark.slow),
+        ((1, 1), None),
+        ((7, 9), None),
+        # The spiral's, in `make test-slow` (default-suite budget).
+        pytest.param((1, 1), SPIRAL_TAPS, marks=pytest.mark.slow),
+        pytest.param((7, 9), SPIRAL_TAPS, marks=pytest.mark.slow),
     ],
-    ids=["1x1-taps", "7x9-taps", "7x9-exact"],
+    ids=["1x1-exact", "7x9-exact", "1x1-taps", "7x9-taps"],
 )
 def test_hostile_gbuffers_give_finite_values_and_gradients(size, taps):
     h, w = size

@@ -28,7 +28,7 @@ import pytest
 
 import ssfx.testing
 from data_gen.dof import read_dof_settings
-from ssfx.dof import DEFAULT_TAPS, DoFConfig, DoFParams, dof
+from ssfx.dof import SPIRAL_TAPS, DoFConfig, DoFParams, dof
 
 FRAME = Path(__file__).parent / "references" / "dof_depth_range" / "frame_0000"
 RESOLUTION = (64, 48)
@@ -36,14 +36,13 @@ SPP = 4096
 PASSES = 8
 
 #: MAE of `dof` at the reference's lens and default blend parameters (the
-#: default 48-tap spiral, and the exact dense gather), and of the pinhole
-#: input, on the committed frame (`python -m tests.test_dof_references`
-#: prints them).
+#: default exact gather, and the 48-tap spiral), and of the pinhole input, on
+#: the committed frame (`python -m tests.test_dof_references` prints them).
 MEASURED_MAE = {
-    "dof": 0.0064,
-    "dof_mip2": 0.0072,
-    "dof_exact": 0.0068,
-    "dof_exact_mip2": 0.0071,
+    "dof": 0.0068,
+    "dof_mip2": 0.0071,
+    "dof_taps": 0.0064,
+    "dof_taps_mip2": 0.0072,
     "pinhole": 0.0108,
 }
 
@@ -94,13 +93,13 @@ def test_committed_reference_is_what_it_says(ssfx_reference):
 @pytest.mark.parametrize(
     "downsample, taps",
     [
-        (1, DEFAULT_TAPS),
-        (2, DEFAULT_TAPS),
-        # The exact gather's, in `make test-slow` (default-suite budget).
-        pytest.param(1, None, marks=pytest.mark.slow),
-        pytest.param(2, None, marks=pytest.mark.slow),
+        (1, None),
+        (2, None),
+        # The spiral's, in `make test-slow` (default-suite budget).
+        pytest.param(1, SPIRAL_TAPS, marks=pytest.mark.slow),
+        pytest.param(2, SPIRAL_TAPS, marks=pytest.mark.slow),
     ],
-    ids=["taps", "taps-mip2", "exact", "exact-mip2"],
+    ids=["exact", "exact-mip2", "taps", "taps-mip2"],
 )
 def test_dof_matches_the_thin_lens_reference(downsample, taps, ssfx_reference):
     frame = ssfx_reference.frame(FRAME)
@@ -114,7 +113,7 @@ def test_dof_matches_the_thin_lens_reference(downsample, taps, ssfx_reference):
             config=DoFConfig(downsample=downsample, taps=taps),
         )
     )
-    name = "dof" if taps is not None else "dof_exact"
+    name = "dof" if taps is None else "dof_taps"
     name += "" if downsample == 1 else f"_mip{downsample}"
     ssfx_reference.check(
         out,
@@ -202,7 +201,7 @@ if __name__ == "__main__":  # print the table MEASURED_MAE comes from
     noise = float((stderr**2).mean())
     print(f"reference noise: mean stderr {stderr.mean():.4f}, mean se^2 {noise:.2e}")
     print(f"pinhole MAE {_mae(beauty, target):.4f}")
-    for taps in (None, 16, 32, DEFAULT_TAPS, 64):
+    for taps in (None, 16, 32, SPIRAL_TAPS, 64):
         for k in (1, 2, 4):
             config = DoFConfig(downsample=k, taps=taps)
             out = np.asarray(

@@ -42,7 +42,7 @@ def taps_figure(out: Path = HERE) -> dict:
 
     import ssfx.testing
     from data_gen.dof import read_dof_settings
-    from ssfx.dof import CENTRE_RADIUS_PX, DEFAULT_TAPS, DoFConfig, DoFParams, dof
+    from ssfx.dof import CENTRE_RADIUS_PX, SPIRAL_TAPS, DoFConfig, DoFParams, dof
     from ssfx.dof._dof import _spiral
 
     frame = ssfx.testing.load_frame(
@@ -76,7 +76,7 @@ def taps_figure(out: Path = HERE) -> dict:
     (out / "dof_taps.json").write_text(json.dumps(result, indent=2) + "\n")
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    cos, sin, u, _ = _spiral(DEFAULT_TAPS)
+    cos, sin, u, _ = _spiral(SPIRAL_TAPS)
     radius = 8.5
     r = np.sqrt(CENTRE_RADIUS_PX**2 + (radius**2 - CENTRE_RADIUS_PX**2) * u)
     ax = axes[0]
@@ -86,7 +86,7 @@ def taps_figure(out: Path = HERE) -> dict:
     for rr, style in ((radius, "k-"), (CENTRE_RADIUS_PX, "r-")):
         ax.plot(rr * np.cos(t), rr * np.sin(t), style, lw=0.8)
     ax.set_aspect("equal")
-    ax.set_title(f"{DEFAULT_TAPS} taps at R = {radius} px (square: the pixel)")
+    ax.set_title(f"{SPIRAL_TAPS} taps at R = {radius} px (square: the pixel)")
     ax.set_xlabel("dx (px)")
     ax.set_ylabel("dy (px)")
     for ax, k, label in ((axes[1], 0, "MAE"), (axes[2], 1, "MSE - noise")):

@@ -22,7 +22,7 @@ energy conservation), and `edge_px` is the width of the disk's anti-aliased
 rim (the bokeh is a disk with a linear rim). Two samplings of the taps
 (`DoFConfig(taps=...)`):
 
-- *Bounded taps* (`taps=48`, the default): the pixel itself (read exactly,
+- *Bounded taps* (`taps=48`, `SPIRAL_TAPS`): the pixel itself (read exactly,
   standing for the disk of area 1 around it, radius `1/sqrt(pi)`) and a fixed
   golden-angle (Vogel) spiral of `taps` bilinear taps over the annulus beyond
   it, scaled to the radius `R = max(|CoC|) + edge_px / 2` (the dilated tile
@@ -39,10 +39,14 @@ rim (the bokeh is a disk with a linear rim). Two samplings of the taps
   48 taps read per 8x8 tile took 2.2 s at 512x512 (slower than the dense
   gather, 1.3-1.7 s in the same loaded hour), where one offset per tap is two
   dynamic slices.
-- *Exact* (`taps=None`): every integer pixel offset of the square of
+- *Exact* (`taps=None`, the default): every integer pixel offset of the square of
   half-width `max_radius_px + 1` (those beyond weigh 0), `area(c)` the
   discrete sum of `cov` over the offsets (exact on the grid); its cost grows
-  with the square of `max_radius_px` (361 taps at 8).
+  with the square of `max_radius_px` (361 taps at 8). It stays the default:
+  on the committed 64x48 thin-lens reference 48 spiral taps have 6% lower
+  error, but over the nine lenses of `experiments/dof_study.py` (128x96) 2.9%
+  higher, up to 10% at the larger apertures, where the spiral's speed would
+  matter (docs/dof.md).
 
 Neither has noise (a fixed pattern, no random numbers: `key` is accepted for
 the library's uniform signature and unused).
@@ -127,10 +131,11 @@ DOWNSAMPLE_FACTORS = (1, 2, 4)
 #: does not go once around the disk (8 taps turn 7 golden angles, 2.5 turns).
 MIN_TAPS = 8
 
-#: The default tap count: 48 taps had 6% lower MAE than the exact gather on
-#: the committed 64x48 thin-lens reference (32: 5% lower; 64: 7%; measured by
+#: The tap count the docs, tests and benchmarks use for the spiral
+#: (`DoFConfig(taps=SPIRAL_TAPS)`): 48 taps had 6% lower MAE than the exact
+#: gather on the committed 64x48 thin-lens reference (32: 5% lower; 64: 7%;
 #: `python -m tests.test_dof_references`); Jimenez 2014 gathers 49.
-DEFAULT_TAPS = 48
+SPIRAL_TAPS = 48
 
 
 class DoFConfig(eqx.Module):
@@ -146,18 +151,19 @@ class DoFConfig(eqx.Module):
     - `downsample`: 1 (full resolution), 2 or 4: the pre-filtered variant
       gathers on a `downsample x downsample` box-filtered image, reaching
       `downsample * max_radius_px` full-resolution pixels.
-    - `taps`: the sampling of the gather. An integer `>= 8` (default 48): a
-      golden-angle spiral of that many bilinear taps per pixel, scaled to the
-      frame's largest CoC (cost independent of `max_radius_px`). `None`: the
-      exact dense gather over every integer offset within
-      `max_radius_px + 1` (no tap pattern; cost `(2 max_radius_px + 3)^2`).
-      48 taps have lower error than the exact gather on the committed
-      thin-lens reference (docs/dof.md).
+    - `taps`: the sampling of the gather. `None` (the default): the exact
+      dense gather over every integer offset within `max_radius_px + 1` (no
+      tap pattern; cost `(2 max_radius_px + 3)^2`). An integer `>= 8` (48,
+      `SPIRAL_TAPS`, is the tested count): a golden-angle spiral of that many
+      bilinear taps per pixel, scaled to the frame's largest CoC (cost
+      independent of `max_radius_px`; 3.9x faster than the exact gather at
+      512x512, with lower error on the committed thin-lens reference and
+      higher at large apertures, docs/dof.md).
     """
 
     max_radius_px: int = eqx.field(static=True, default=8)
     downsample: int = eqx.field(static=True, default=1)
-    taps: int | None = eqx.field(static=True, default=DEFAULT_TAPS)
+    taps: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         check_int("max_radius_px", self.max_radius_px, minimum=1)
@@ -646,7 +652,7 @@ def dof(
 
 __all__ = [
     "CENTRE_RADIUS_PX",
-    "DEFAULT_TAPS",
+    "SPIRAL_TAPS",
     "DOWNSAMPLE_FACTORS",
     "MIN_TAPS",
     "DoFConfig",
