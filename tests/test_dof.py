@@ -115,7 +115,11 @@ def test_pinhole_aperture_is_the_identity():
     "edge_px, config",
     # The bounded taps keep the focus plane for edge_px <= 2 / sqrt(pi) (a
     # wider rim reaches their sub-pixel taps), the exact gather up to 2.
-    [(1.0, CONFIG), (2.0, CONFIG), (1.1, TAPS)],
+    [
+        (1.0, CONFIG),
+        (2.0, CONFIG),
+        pytest.param(1.1, TAPS, marks=pytest.mark.slow),  # default-suite budget
+    ],
     ids=["exact-1.0", "exact-2.0", "taps-1.1"],
 )
 def test_focus_plane_is_unchanged_and_background_does_not_spill(edge_px, config):
@@ -279,9 +283,9 @@ def _from_vector(v):
 
 @pytest.mark.parametrize(
     "taps",
-    # The spiral's check is in `make test-slow` (default-suite budget: its
-    # gradient compiles for 69 s against 8 s for the exact gather's, measured
-    # at load average 7).
+    # The spiral's check is in `make test-slow` (default-suite budget: 14.5 s
+    # and 69 s in two runs on the shared 2-core machine, the exact gather's
+    # 16 s and 8 s).
     [None, pytest.param(SPIRAL_TAPS, marks=pytest.mark.slow)],
     ids=["exact", "taps"],
 )
