@@ -46,8 +46,8 @@ EFFECTS: tuple[tuple[str, str, str, str | None], ...] = (
     ("SAO (high)", "ao.sao.high", "ao.sao.high.grad", None),
     ("SSR (linear, 64 steps)", "ssr.linear.s64", "ssr.linear.s64.grad", "2 ms"),
     ("SSR (Hi-Z, 48 iterations)", "ssr.hiz.s48", "ssr.hiz.s48.grad", "2 ms"),
-    ("DoF (48-tap spiral, default)", "dof.taps48", "dof.taps48.grad", None),
-    ("DoF (exact gather, CoC up to 8 px)", "dof.r8", "dof.r8.grad", None),
+    ("DoF (48-tap spiral, taps=48)", "dof.taps48", "dof.taps48.grad", None),
+    ("DoF (exact gather, default; CoC up to 8 px)", "dof.r8", "dof.r8.grad", None),
     ("MLAA", "aa.mlaa", "aa.mlaa.grad", "SMAA: 1.3-2.6 ms"),
     (
         "TAA (16-frame sequence)",
