@@ -23,13 +23,10 @@ raised.
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
-import os
 import sys
-import time
 from pathlib import Path
 
-from .run import _fmt, discover, machine_info, run, write_results
+from .run import _fmt, discover, finish_report, run, start_report
 
 SIZE = (1920, 1080)
 
@@ -133,13 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     missing = [n for _, f, g, _ in EFFECTS for n in (f, g) if n not in benches]
     if missing:
         raise SystemExit(f"benchmarks.gpu: unknown benchmarks {missing}")
-    machine = machine_info()
-    machine["date"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-    command = "python -m benchmarks.gpu " + " ".join(
-        sys.argv[1:] if argv is None else argv
-    )
+    machine, command, t0 = start_report("benchmarks.gpu", argv)
     print(f"Running {len(EFFECTS)} effects at {width}x{height} on {machine['device']}")
-    t0 = time.perf_counter()
     rows = []
     for effect, forward, grad, published in EFFECTS:
 
@@ -164,21 +156,16 @@ def main(argv: list[str] | None = None) -> int:
                 else None
             )
         rows.append({**row, "effect": effect, "published": published})
-    total_s = time.perf_counter() - t0
-    if hasattr(os, "getloadavg"):
-        machine["load_average_1m_end"] = os.getloadavg()[0]
-    md = markdown(rows, machine, command.strip(), f"{width}x{height}")
-    print()
-    print(md)
-    report = {
-        "command": command.strip(),
-        "machine": machine,
-        "total_seconds": total_s,
-        "results": rows,
-    }
-    json_path, md_path = write_results(args.out, "gpu", report, md)
-    print(f"Wrote {json_path} and {md_path} ({total_s:.1f} s)")
-    return 1 if any(r["status"] == "error" for r in rows) else 0
+    size = f"{width}x{height}"
+    return finish_report(
+        args.out,
+        "gpu",
+        rows,
+        machine,
+        command,
+        t0,
+        lambda rows, machine, command: markdown(rows, machine, command, size),
+    )
 
 
 if __name__ == "__main__":

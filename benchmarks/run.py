@@ -413,6 +413,41 @@ def markdown(rows: list[dict], machine: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def start_report(prog: str, argv: list[str] | None) -> tuple[dict, str, float]:
+    """The machine, the command line and the start time of a benchmark run."""
+    args = sys.argv[1:] if argv is None else argv
+    command = f"python -m {prog} " + " ".join(args)
+    machine = machine_info()
+    machine["date"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    return machine, command.strip(), time.perf_counter()
+
+
+def finish_report(
+    out: Path, prefix: str, rows, machine, command, t0, to_markdown, **extra
+) -> int:
+    """Print and write a run's report; the exit status (1 if a case raised).
+
+    `to_markdown(rows, machine, command)` renders the table once the end load
+    is recorded; `extra` goes into the JSON beside the rows.
+    """
+    total_s = time.perf_counter() - t0
+    if hasattr(os, "getloadavg"):
+        machine["load_average_1m_end"] = os.getloadavg()[0]
+    md = to_markdown(rows, machine, command)
+    print()
+    print(md)
+    report = {
+        "command": command,
+        "machine": machine,
+        "total_seconds": total_s,
+        **extra,
+        "results": rows,
+    }
+    json_path, md_path = write_results(out, prefix, report, md)
+    print(f"Wrote {json_path} and {md_path} ({total_s:.1f} s)")
+    return 1 if any(r["status"] == "error" for r in rows) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.run", description=__doc__.split("\n")[0]
@@ -458,32 +493,20 @@ def main(argv: list[str] | None = None) -> int:
     reps = args.reps or (5 if args.quick else 20)
     max_seconds = args.max_seconds or (1.0 if args.quick else 5.0)
 
-    command = "python -m benchmarks.run " + " ".join(
-        sys.argv[1:] if argv is None else argv
-    )
-    machine = machine_info()
-    machine["date"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    machine, command, t0 = start_report("benchmarks.run", argv)
     print(f"Running {len(chosen)} benchmarks ({'quick' if args.quick else 'full'})")
-    t0 = time.perf_counter()
     rows = run(chosen, quick=args.quick, reps=reps, max_seconds=max_seconds)
-    total_s = time.perf_counter() - t0
-    if hasattr(os, "getloadavg"):
-        machine["load_average_1m_end"] = os.getloadavg()[0]
-
-    md = markdown(rows, machine, command.strip())
-    print()
-    print(md)
-    report = {
-        "command": command.strip(),
-        "machine": machine,
-        "total_seconds": total_s,
-        "reps": reps,
-        "max_seconds": max_seconds,
-        "results": rows,
-    }
-    json_path, md_path = write_results(args.out, "bench", report, md)
-    print(f"Wrote {json_path} and {md_path} ({total_s:.1f} s)")
-    return 1 if any(r["status"] == "error" for r in rows) else 0
+    return finish_report(
+        args.out,
+        "bench",
+        rows,
+        machine,
+        command,
+        t0,
+        markdown,
+        reps=reps,
+        max_seconds=max_seconds,
+    )
 
 
 if __name__ == "__main__":
