@@ -35,10 +35,19 @@ Roughness is a GGX-style alpha read through the BSDF: `alpha`, or
 Albedo is `eval_diffuse_reflectance` (clipped to [0, 1]) for BSDFs with a
 diffuse lobe and 0 for the others (metals, glass): the G-buffer's albedo is the
 *diffuse* reflectance.
+
+Each material's `meta.json` entry also holds `shading` (`bsdf_shading`): the
+per-material constants a lighting pass needs next to the G-buffer's per-pixel
+albedo and alpha: the model (`diffuse`, `roughconductor`, `roughplastic`,
+`conductor`, or `unsupported`), the microfacet distribution, `alpha`, and the
+Fresnel inputs (`eta`, `k`, `specular_reflectance`, `nonlinear`), evaluated
+by the variant's RGB mode at the texture's centre (`uv = (0.5, 0.5)`).
+`twosided` wrappers are unwrapped (`"twosided": true`).
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +69,7 @@ class Material:
     roughness_rule: tuple
     has_diffuse: bool
     shapes: list[str] = field(default_factory=list)
+    shading: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         rule = self.roughness_rule
@@ -72,6 +82,7 @@ class Material:
             if self.has_diffuse
             else "0 (no diffuse lobe)",
             "shapes": self.shapes,
+            "shading": dict(self.shading),
         }
 
 
@@ -108,6 +119,104 @@ def roughness_rule(bsdf) -> tuple:
     if mi.has_flag(bsdf.flags(), mi.BSDFFlags.Delta):
         return ("const", 0.0)
     return ("const", 1.0)
+
+
+# -- shading constants ------------------------------------------------------------
+
+#: Mitsuba class name -> the `shading.model` of `bsdf_shading`.
+SHADING_MODELS = {
+    "SmoothDiffuse": "diffuse",
+    "RoughConductor": "roughconductor",
+    "RoughPlastic": "roughplastic",
+    "SmoothConductor": "conductor",
+}
+_TWOSIDED = ("TwoSidedBRDF", "TwoSided")
+
+
+def _inner_bsdf(bsdf):
+    """The front BSDF of a `twosided` wrapper (itself when not found)."""
+    import mitsuba as mi
+
+    try:
+        hierarchy = mi.traverse(bsdf).hierarchy
+    except Exception:  # noqa: BLE001 (traversal is a convenience here)
+        return bsdf
+    for node, (parent, _) in hierarchy.items():
+        if isinstance(node, mi.BSDF) and parent is not None and parent == bsdf:
+            return node
+    return bsdf
+
+
+def _dummy_interaction():
+    import drjit as dr
+    import mitsuba as mi
+
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.uv = mi.Point2f(0.5, 0.5)
+    return si
+
+
+def _attr3(bsdf, name: str, default: float) -> list[float]:
+    """An RGB attribute of `bsdf` at the texture centre (`default` if absent)."""
+    if not bsdf.has_attribute(name):
+        return [float(default)] * 3
+    value = np.asarray(bsdf.eval_attribute(name, _dummy_interaction()), np.float32)
+    return [float(v) for v in value.reshape(-1)[:3]]
+
+
+def _attr1(bsdf, name: str) -> float:
+    value = bsdf.eval_attribute_1(name, _dummy_interaction())
+    return float(np.asarray(value, np.float32).reshape(-1)[0])
+
+
+def _describe(bsdf, key: str) -> str | None:
+    m = re.search(rf"\b{key} = (\w+)", str(bsdf))
+    return m.group(1) if m else None
+
+
+def bsdf_shading(bsdf) -> dict:
+    """The shading constants of `bsdf` for a lighting pass (`meta.json`).
+
+    - `{"model": "diffuse"}` (the albedo is the G-buffer's);
+    - `{"model": "roughconductor", "distribution": "ggx"|"beckmann", "alpha",
+      "eta": [r, g, b], "k": [r, g, b], "specular_reflectance": [r, g, b]}`;
+    - `{"model": "roughplastic", "distribution", "alpha", "eta" (int_ior /
+      ext_ior), "specular_reflectance": [r, g, b], "nonlinear": bool}` (the
+      diffuse reflectance is the G-buffer's albedo);
+    - `{"model": "conductor"}` (smooth, a delta lobe);
+    - `{"model": "unsupported", "bsdf": class name}` for anything else.
+
+    A `twosided` wrapper is unwrapped and adds `"twosided": true`. Values are
+    evaluated at `uv = (0.5, 0.5)` (a textured parameter is summarised by
+    that texel) in the variant's linear RGB.
+    """
+    out: dict = {}
+    inner = bsdf
+    if bsdf.class_name() in _TWOSIDED:
+        inner = _inner_bsdf(bsdf)
+        out["twosided"] = True
+    name = inner.class_name()
+    model = SHADING_MODELS.get(name)
+    if model is None:
+        return {"model": "unsupported", "bsdf": name, **out}
+    shading: dict = {"model": model}
+    if model in ("roughconductor", "roughplastic"):
+        shading["distribution"] = _describe(inner, "distribution") or "beckmann"
+        if inner.has_attribute("alpha"):
+            shading["alpha"] = _attr1(inner, "alpha")
+        else:  # anisotropic: the G-buffer's sqrt(alpha_u * alpha_v)
+            shading["alpha"] = float(
+                np.sqrt(_attr1(inner, "alpha_u") * _attr1(inner, "alpha_v"))
+            )
+    if model == "roughconductor":
+        shading["eta"] = _attr3(inner, "eta", 0.0)
+        shading["k"] = _attr3(inner, "k", 1.0)
+        shading["specular_reflectance"] = _attr3(inner, "specular_reflectance", 1.0)
+    elif model == "roughplastic":
+        shading["eta"] = _attr1(inner, "eta")
+        shading["specular_reflectance"] = _attr3(inner, "specular_reflectance", 1.0)
+        shading["nonlinear"] = _describe(inner, "nonlinear") not in (None, "0", "false")
+    return {**shading, **out}
 
 
 _GROUPING_SHAPES = ("Instance", "ShapeGroupPlugin")
@@ -155,6 +264,7 @@ def material_table(scene) -> MaterialTable:
                 bsdf_id=bsdf.id(),
                 roughness_rule=roughness_rule(bsdf),
                 has_diffuse=mi.has_flag(bsdf.flags(), mi.BSDFFlags.Diffuse),
+                shading=bsdf_shading(bsdf),
             )
             materials.append(by_ptr[key])
         by_ptr[key].shapes.append(name)
@@ -379,6 +489,7 @@ def render_gbuffer(scene, sensor, *, table: MaterialTable | None = None):
                 "roughness": 1.0,
                 "albedo": "0 (shape not found in the scene graph)",
                 "shapes": [],
+                "shading": {"model": "unsupported", "bsdf": "unknown"},
             }
         )
     gbuffer = GBuffer(

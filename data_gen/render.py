@@ -15,13 +15,17 @@ layer used here)::
         ref_ssr.exr          ray-traced reflections (refs with "ssr"), at the frame's
                              spp: radiance, radiance_visible, stderr, hit,
                              on_screen, visible, reflective (data_gen.ssr)
+        ref_direct.exr       direct light of the delta lights (refs with "direct"):
+                             RGB, unshadowed, light_<k>, visible_<k> (data_gen.direct)
+        shadow_maps.exr      the delta lights' depth maps (refs with "direct")
         meta.json            written last: its presence marks a complete frame
         preview_beauty.png, preview_normal.png, preview_depth.png, preview_ao.png
 
 Every file is written to a temporary name and renamed into place. A frame
 whose `meta.json` matches the request (scene hash, resolution, spp, passes,
 seed, format version, and for every requested reference its settings: the AO
-radii, falloff, spp and estimator version) is skipped; one that does not is an
+radii, falloff, spp and estimator version; the direct reference's shadow-map
+size and version) is skipped; one that does not is an
 error unless `force=True`. A frame holding more references than requested
 matches (a beauty-only request skips a beauty + AO frame); a frame missing a
 requested reference does not. Same seed, same bits: renders use the box filter
@@ -41,7 +45,14 @@ import numpy as np
 
 from ssfx import frames as schema
 
-from . import aa as _aa, ao as _ao, beauty as _beauty, dof as _dof, ssr as _ssr
+from . import (
+    aa as _aa,
+    ao as _ao,
+    beauty as _beauty,
+    direct as _direct,
+    dof as _dof,
+    ssr as _ssr,
+)
 from .beauty import DEFAULT_PASSES, pass_seed, render_reference
 from .scenes import Frame, SceneSource, XmlScene, get_scene
 from .variant import set_variant
@@ -58,6 +69,7 @@ PREVIEWS = (
 OUTPUT_FILES = (
     schema.GBUFFER,
     *(ref.file for ref in schema.REFERENCES.values()),
+    schema.SHADOW_MAPS,
     *PREVIEWS,
 )
 MATCH_KEYS = ("format_version", "scene_hash", "resolution", "spp", "passes", "seed")
@@ -70,7 +82,8 @@ point samples + supersampled image, `data_gen.aa`); `taa` also `ref_taa.exr`
 (the unjittered supersampled image; implies `aa`); `dof` asks for the
 thin-lens `ref_dof.exr` explicitly (an error for a scene without thin-lens
 settings; `data_gen.dof`); `ssr` adds `ref_ssr.exr` (ray-traced
-reflections, `data_gen.ssr`)."""
+reflections, `data_gen.ssr`); `direct` adds `ref_direct.exr` (the delta
+lights' direct illumination) and `shadow_maps.exr` (`data_gen.direct`)."""
 
 
 class FrameConflictError(ValueError):
@@ -165,9 +178,9 @@ def check_refs(refs) -> tuple[str, ...]:
 
 
 def _expected(
-    frame: Frame, resolution, spp, passes, seed, refs=("beauty",), ao=None
+    frame: Frame, resolution, spp, passes, seed, refs=("beauty",), ao=None, direct=None
 ) -> dict:
-    return {
+    out = {
         "format_version": schema.FORMAT_VERSION,
         "scene_hash": frame.content_hash(resolution),
         "resolution": [int(resolution[0]), int(resolution[1])],
@@ -177,6 +190,13 @@ def _expected(
         "refs": list(refs),
         "ao": ao if "ao" in refs else None,
     }
+    if "direct" in refs:  # frames without it keep their meta.json as it was
+        out["direct"] = (
+            direct
+            if direct is not None
+            else _direct.settings(_direct.DEFAULT_SHADOW_SIZE)
+        )
+    return out
 
 
 def _mismatch(meta: dict, expected: dict) -> list[str]:
@@ -193,8 +213,12 @@ def _mismatch(meta: dict, expected: dict) -> list[str]:
             f"refs: {on_disk!r} on disk, {expected['refs']!r} requested "
             f"(no {', '.join(missing)})"
         )
-    elif "ao" in expected["refs"] and meta.get("ao") != expected["ao"]:
-        diff.append(f"ao: {meta.get('ao')!r} on disk, {expected['ao']!r} requested")
+    else:
+        if "ao" in expected["refs"] and meta.get("ao") != expected["ao"]:
+            diff.append(f"ao: {meta.get('ao')!r} on disk, {expected['ao']!r} requested")
+        want = expected.get("direct")
+        if "direct" in expected["refs"] and want and meta.get("direct") != want:
+            diff.append(f"direct: {meta.get('direct')!r} on disk, {want!r} requested")
     return diff
 
 
@@ -208,7 +232,11 @@ def _addable(meta: dict, expected: dict) -> bool:
     if set(expected["refs"]) <= set(on_disk):
         return False  # nothing to add: not this case
     both_ao = "ao" in on_disk and "ao" in expected["refs"]
-    return not (both_ao and meta.get("ao") != expected["ao"])
+    if both_ao and meta.get("ao") != expected["ao"]:
+        return False
+    want = expected.get("direct")
+    both_direct = "direct" in on_disk and "direct" in expected["refs"]
+    return not (both_direct and want and meta.get("direct") != want)
 
 
 class _SceneCache:
@@ -243,10 +271,13 @@ def render_frame(
     refs: tuple[str, ...] = ("beauty",),
     ao: dict | None = None,
     reuse: dict | None = None,
+    direct: dict | None = None,
 ) -> dict:
     """Render one frame into `folder` (created); returns its `meta.json` dict.
 
-    `ao` is `data_gen.ao.settings(...)` when `refs` holds `"ao"`.
+    `ao` is `data_gen.ao.settings(...)` when `refs` holds `"ao"`; `direct` is
+    `data_gen.direct.settings(...)` when `refs` holds `"direct"` (default:
+    256-texel shadow maps).
 
     `reuse`: the `meta.json` of the intact frame already in `folder`, made
     with the same settings but fewer references (`render_scene` checks that):
@@ -268,11 +299,19 @@ def render_frame(
         refs = (*refs, *kept)
         if "ao" in kept and ao is None:
             ao = reuse["ao"]
+        if "direct" in kept and direct is None:
+            direct = reuse.get("direct")
     refs = check_refs(refs)
     if "ao" in refs:
         if ao is None:
             raise ValueError("refs has 'ao' but no AO settings were given")
         ao = _ao.settings(ao["radii"], ao["falloff"], ao["spp"])
+    if "direct" in refs:
+        direct = _direct.settings(
+            (direct or {}).get("shadow_size", _direct.DEFAULT_SHADOW_SIZE)
+        )
+    else:
+        direct = None
     # What is rendered now: everything, or what `reuse` lacks. The aliased and
     # the unjittered supersampled images are rendered together.
     new = [r for r in refs if r not in kept]
@@ -289,12 +328,19 @@ def render_frame(
         if reuse is None
         else [schema.REFERENCES[r].file for r in new]
         + ([PREVIEWS[3]] if "ao" in new else [])
+        + ([schema.SHADOW_MAPS] if "direct" in new else [])
     )
     for stale in stale_files:  # from an earlier render with other settings
         (folder / stale).unlink(missing_ok=True)
 
     t = time.perf_counter()
     scene = scene if scene is not None else source.load(frame)
+    emitters = _direct.emitter_table(scene)
+    if "direct" in new and not any(e["type"] in _direct.DELTA_TYPES for e in emitters):
+        raise ValueError(
+            f"scene {frame.scene!r} has no point, spot or directional light: the "
+            "direct reference needs one (the `lights` scene has four)"
+        )
     table = material_table(scene)
     sensor = make_sensor(frame.camera, resolution, jitter_px=frame.jitter_px, spp=spp)
     times["load"] = time.perf_counter() - t
@@ -325,7 +371,7 @@ def render_frame(
         )
         times["ao"] = time.perf_counter() - t
 
-    expected = _expected(frame, resolution, spp, passes, seed, refs, ao)
+    expected = _expected(frame, resolution, spp, passes, seed, refs, ao, direct)
     attrs = {
         "data_gen.scene": frame.scene,
         "data_gen.sceneHash": expected["scene_hash"],
@@ -415,6 +461,15 @@ def render_frame(
         )  # fmt: skip
         times["ssr"] = time.perf_counter() - t
 
+    if "direct" in new:  # delta lights' direct light + shadow maps (data_gen.direct)
+        t = time.perf_counter()
+        references.update(
+            _direct.render_and_write(scene, frame, folder, sensor=sensor,
+                                     camera=camera, attributes=attrs,
+                                     shadow_size=direct["shadow_size"])
+        )  # fmt: skip
+        times["direct"] = time.perf_counter() - t
+
     dof = frame.references.get("dof")
     if dof is not None and "dof" not in kept:
         t = time.perf_counter()
@@ -424,7 +479,12 @@ def render_frame(
         expected["refs"] = list(check_refs([*expected["refs"], "dof"]))
         times["dof"] = time.perf_counter() - t
 
-    files = [r["file"] for r in references.values() if r.get("file")]
+    files = [
+        f
+        for r in references.values()
+        if r.get("file")
+        for f in (r.get("files") or [r["file"]])
+    ]
     files.insert(0, schema.GBUFFER)
     beauty_png, normal_png, depth_png, ao_png = PREVIEWS
     if reuse is not None:  # the previews it has stay
@@ -483,6 +543,8 @@ def render_frame(
         ),
         "references": references,
         "materials": aovs["materials"],
+        # Every emitter, light k at index k (data_gen.direct documents them).
+        "emitters": emitters,
         "info": frame.info,
         "files": files,
         "render_time_s": {k: round(v, 4) for k, v in times.items()},
@@ -515,6 +577,7 @@ def render_scene(
     ao_radii=_ao.DEFAULT_RADII,
     ao_falloff: str = _ao.DEFAULT_FALLOFF,
     ao_spp: int = _ao.DEFAULT_SPP,
+    shadow_size: int = _direct.DEFAULT_SHADOW_SIZE,
 ) -> list[Path]:
     """Render every frame of a scene into `out_dir/<scene>/frame_NNNN/`.
 
@@ -540,13 +603,17 @@ def render_scene(
     - `ao_radii`: AO radii in world units (positive; sorted ascending).
     - `ao_falloff`: `"constant"`, `"linear"` or `"smooth"` (`data_gen.ao`).
     - `ao_spp`: AO directions per pixel and radius (>= 2).
+    - `shadow_size`: the shadow maps' size in texels (`refs` with `"direct"`:
+      `ref_direct.exr` and `shadow_maps.exr`, `data_gen.direct`).
 
-    The `ao_*` settings are checked (and recorded) only when `refs` has `"ao"`.
+    The `ao_*` settings are checked (and recorded) only when `refs` has `"ao"`,
+    `shadow_size` only when it has `"direct"`.
 
     **Returns:** the frame folders, in order (skipped ones included).
     """
     refs = check_refs(refs)
     ao = _ao.settings(ao_radii, ao_falloff, ao_spp) if "ao" in refs else None
+    direct = _direct.settings(shadow_size) if "direct" in refs else None
     variant = set_variant(variant)
     if not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**31:
         raise ValueError(f"seed must be an integer in [0, 2**31), got {seed!r}")
@@ -574,7 +641,7 @@ def render_scene(
         if meta is None:
             todo.append((frame, folder, None))
             continue
-        expected = _expected(frame, resolution, spp, passes, seed, refs, ao)
+        expected = _expected(frame, resolution, spp, passes, seed, refs, ao, direct)
         diff = _mismatch(meta, expected)
         if force:
             todo.append((frame, folder, None))
@@ -619,6 +686,7 @@ def render_scene(
             refs=refs,
             ao=ao,
             reuse=reuse,
+            direct=direct,
         )
         bar.set_postfix_str(
             f"frame {frame.index}: {meta['render_time_s']['total']:.1f} s"

@@ -21,6 +21,12 @@ that each does what it says):
   moving 0.12 m per frame (temporal antialiasing).
 - `textured`: scikit-image's bundled photographs (astronaut, coffee, chelsea,
   brick, gravel, grass) as albedo textures.
+- `lights`: a floor, a back wall, two boxes and two spheres lit only by delta
+  lights (two point lights, a spot light, a directional light; no
+  environment, so direct light is the whole picture) with diffuse (two
+  colours), rough copper (`roughconductor`, GGX alpha 0.3) and rough plastic
+  (`roughplastic`, GGX alpha 0.2) materials: deferred shading and shadow maps
+  (`--refs beauty,direct`, `data_gen.direct`).
 
 Every frame after the first is jittered by the Halton (2, 3) sequence, for TAA;
 `--frames N` on a static scene gives N jittered views of it.
@@ -750,6 +756,69 @@ def _ssr_wall(index: int):
     return d, cam, {}, {}
 
 
+def _point_light(position, intensity) -> dict:
+    return {
+        "type": "point",
+        "position": [float(v) for v in position],
+        "intensity": _rgb(intensity),
+    }
+
+
+def _lights(index: int):
+    """Direct light only: two point lights, a spot and a directional light.
+
+    No emitter but the four delta lights (no sky: black background), so the
+    path-traced beauty is the direct reference plus interreflections. The
+    emitters are listed first, in the order `meta.json`'s `emitters` and the
+    light indices of `data_gen.direct` follow: 0, 1 point, 2 spot, 3
+    directional.
+    """
+    d = _base(4)
+    d["light_0_point"] = _point_light([-1.1, 1.9, 0.9], [4.0, 3.6, 3.0])
+    d["light_1_point"] = _point_light([1.3, 1.2, 0.2], [1.2, 1.6, 2.4])
+    d["light_2_spot"] = {
+        "type": "spot",
+        "to_world": T.look_at([0.9, 2.6, 1.6], [-0.2, 0.0, -0.5], [0, 1, 0]),
+        "intensity": _rgb([14.0, 12.0, 9.0]),
+        "cutoff_angle": 24.0,
+        "beam_width": 16.0,
+    }
+    d["light_3_directional"] = {
+        "type": "directional",
+        "direction": [0.45, -0.8, -0.4],
+        "irradiance": _rgb([0.9, 0.95, 1.0]),
+    }
+    d["floor"] = _floor(3.2, _diffuse([0.7, 0.68, 0.64]))
+    d["wall"] = {  # z = -1.5, normal +z, facing the camera
+        "type": "rectangle",
+        "to_world": T.translate([0.0, 1.3, -1.5]) @ T.scale([3.2, 1.3, 1.0]),
+        "bsdf": _diffuse([0.55, 0.6, 0.7]),
+    }
+    d["box_red"] = _box(
+        [-0.85, 0.3, -0.6], [0.6, 0.6, 0.6], _diffuse([0.75, 0.2, 0.15]), 20
+    )
+    d["box_plastic"] = _box(
+        [0.75, 0.4, -0.9],
+        [0.45, 0.8, 0.45],
+        {
+            "type": "roughplastic",
+            "distribution": "ggx",
+            "alpha": 0.2,
+            "diffuse_reflectance": _rgb([0.15, 0.35, 0.7]),
+        },
+        -25,
+    )
+    d["ball_copper"] = _sphere(
+        [0.05, 0.35, -0.2],
+        0.35,
+        {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3,
+         "material": "Cu"},
+    )  # fmt: skip
+    d["ball_red"] = _sphere([-0.45, 0.18, 0.55], 0.18, _diffuse([0.75, 0.2, 0.15]))
+    cam = _camera([0.4, 1.5, 3.0], [0.0, 0.45, -0.5], 60)
+    return d, cam, {}, {}
+
+
 BUILTIN_SCENES: dict[str, BuiltinScene] = {
     s.name: s
     for s in (
@@ -795,6 +864,13 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
             "scikit-image photographs (astronaut, coffee, chelsea, brick, gravel, "
             "grass) as albedo textures",
             _textured,
+        ),
+        BuiltinScene(
+            "lights",
+            "a small room lit only by two point lights, a spot and a directional "
+            "light, no sky; diffuse, rough copper and rough plastic: deferred "
+            "shading and shadow maps",
+            _lights,
         ),
     )
 }

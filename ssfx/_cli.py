@@ -10,6 +10,7 @@
                 [--seed N] [--passes N] [--force] [--variant NAME] [--no-previews]
                 [--refs beauty[,ao,...]] [--ao-radius R[,R...]]
                 [--ao-falloff constant|linear|smooth] [--ao-spp N]
+                [--shadow-size N]
 
 EFFECT is a name of the task table (`ssfx.tasks`): ssao, hbao, gtao, sao,
 dof, mlaa, taa, ssr (`apply ao --method M` is an alias of `apply M` for the
@@ -381,6 +382,12 @@ def _build_parser() -> _Parser:
         "--force", action="store_true", help="re-render existing frames"
     )
     _add_render_options(render, frames_help="number of frames")
+    render.add_argument(
+        "--shadow-size",
+        type=_positive("shadow-size"),
+        metavar="N",
+        help="shadow-map size in texels (default 256; needs --refs ...,direct)",
+    )
 
     _add_dataset_parsers(sub)
 
@@ -527,6 +534,12 @@ def _cmd_render(args) -> int:
     resolution = parse_resolution(args.res) if args.res is not None else None
     ao = _ao_options(args, data_gen)
     ao_options = {} if ao is None else {f"ao_{k}": v for k, v in ao.items()}
+    if args.shadow_size is not None:
+        if "direct" not in args.refs:
+            raise _UsageError(
+                "--shadow-size set but --refs has no direct (use --refs beauty,direct)"
+            )
+        ao_options["shadow_size"] = args.shadow_size
     if args.scene == "all":
         sources = list(data_gen.list_scenes())
     else:

@@ -8,6 +8,7 @@ and layers:
     <scene>/frame_0000/
         gbuffer.exr      the G-buffer and camera (`ssfx.io.read_gbuffer`)
         ref_<name>.exr   one file per reference in `REFERENCES`
+        shadow_maps.exr  the delta lights' depth maps (with `ref_direct.exr`)
         meta.json        written last: its presence marks a complete frame
         preview_*.png    optional previews
 
@@ -60,6 +61,23 @@ SSR_LAYERS = (
 )
 #: The `ref_ao.exr` header attribute listing its radii (world units).
 AO_RADII_ATTRIBUTE = "data_gen.aoRadii"
+#: The shadow maps of the delta lights, written with `ref_direct.exr`.
+SHADOW_MAPS = "shadow_maps.exr"
+#: `ref_direct.exr`'s layer of the unshadowed sum (the top level is shadowed).
+UNSHADOWED_LAYER = "unshadowed"
+#: `shadow_maps.exr`'s header attributes: the layer list and per-layer prefix.
+SHADOW_LAYERS_ATTRIBUTE = "data_gen.shadowLayers"
+SHADOW_ATTRIBUTE_PREFIX = "data_gen.shadow."
+
+
+def direct_layers(light: int) -> tuple[str, str]:
+    """`ref_direct.exr`'s layers of delta light `light`: `("light_2", "visible_2")`."""
+    return f"light_{int(light)}", f"visible_{int(light)}"
+
+
+def shadow_layer(light: int, face: int = 0) -> str:
+    """`shadow_maps.exr`'s layer of light `light`, cube face `face`: `light2_face0`."""
+    return f"light{int(light)}_face{int(face)}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +131,15 @@ REFERENCES: dict[str, Reference] = {
             "ref_ssr.exr",
             "ray-traced reflections along the G-buffer's GGX lobes: layers "
             + ", ".join(f"`{n}`" for n in SSR_LAYERS),
+        ),
+        Reference(
+            "direct",
+            "ref_direct.exr",
+            "the direct illumination of the delta lights (point, spot, "
+            "directional) at the G-buffer's points, evaluated by Mitsuba (RGB, "
+            "shadowed); layers `unshadowed` (RGB), per delta light k `light_<k>` "
+            "(RGB, unshadowed) and `visible_<k>` (1 visible, 0 occluded); written "
+            f"with `{SHADOW_MAPS}`, the lights' depth maps",
         ),
     )
 }
@@ -384,6 +411,52 @@ class Frame:
             )
         return tuple(np.asarray(layers[n], np.float32) for n in names)
 
+    # -- lights and materials (deferred shading) ------------------------------
+
+    def emitters(self) -> list[dict]:
+        """`meta.json`'s `emitters`: one dict per Mitsuba emitter, light `k` at
+        index `k` (`data_gen.direct` documents the fields and units).
+
+        **Raises:** `FrameError` for a frame rendered before the list existed.
+        """
+        value = self.meta.get("emitters")
+        if not isinstance(value, list):
+            raise FrameError(
+                f"{self.path}: {META} has no emitter list (rendered before it "
+                f"existed; render the frame again with "
+                f"{render_hint('direct', self.scene)} --force)"
+            )
+        return value
+
+    def materials(self) -> list[dict]:
+        """`meta.json`'s `materials` (one per material id, with `shading`).
+
+        **Raises:** `FrameError` when `meta.json` has none.
+        """
+        value = self.meta.get("materials")
+        if not isinstance(value, list):
+            raise FrameError(
+                f"{self.path}: {META} has no material list (render the frame "
+                f"with {render_hint('direct', self.scene)})"
+            )
+        return value
+
+    def direct(self) -> dict[str, np.ndarray]:
+        """Every layer of `ref_direct.exr`: `""` (the shadowed RGB sum),
+        `unshadowed`, `light_<k>` (RGB) and `visible_<k>` (`(h, w)`), float32."""
+        layers = self.layers("direct", required=("", UNSHADOWED_LAYER))
+        return {k: np.asarray(v, np.float32) for k, v in layers.items()}
+
+    def shadow_maps(self) -> list[dict]:
+        """The shadow maps of `shadow_maps.exr` (`read_shadow_maps`)."""
+        path = self.path / SHADOW_MAPS
+        if not path.is_file():
+            raise FrameError(
+                f"{self.path}: no {SHADOW_MAPS} (render the frame with "
+                f"{render_hint('direct', self.scene)})"
+            )
+        return read_shadow_maps(path)
+
     # -- sequences -----------------------------------------------------------
 
     def sequence(self, length: int | None = None) -> list[Frame]:
@@ -409,6 +482,59 @@ class Frame:
                 )
             out.append(self if i == index else Frame(folder))
         return out
+
+
+def read_shadow_maps(path: str | os.PathLike) -> list[dict]:
+    """The depth maps of a `shadow_maps.exr`, in the file's layer order.
+
+    Each is a dict: `layer` (`light<k>_face<f>`), `light`, `face`,
+    `light_type`, `size`, `projection` (`"perspective"` with `fov_x`, full
+    angle in radians, or `"orthographic"` with `half_width`, `half_height` in
+    world units), `near`, `far`, `world_to_light` (4x4 float64, column-vector
+    convention, light space `+x` right, `+y` up, `+z` forward) and `depth`
+    (`(size, size)` float32, depth along the light's `+z`, `+inf` where
+    nothing is hit; row 0 at the top).
+
+    **Raises:** `FrameError` for a file without the shadow-map attributes.
+    """
+    path = Path(path)
+    attrs = exr_info(path)["attributes"]
+    names = attrs.get(SHADOW_LAYERS_ATTRIBUTE)
+    if not isinstance(names, str) or not names:
+        raise FrameError(
+            f"{path}: not a shadow-map file (no {SHADOW_LAYERS_ATTRIBUTE})"
+        )
+    layers = read_layers(path)
+    out = []
+    for name in names.split(","):
+        p = f"{SHADOW_ATTRIBUTE_PREFIX}{name}."
+        try:
+            depth = np.asarray(layers[name], np.float32)
+            entry = {
+                "layer": name,
+                "light": int(attrs[p + "light"]),
+                "face": int(attrs[p + "face"]),
+                "light_type": str(attrs[p + "lightType"]),
+                "size": int(depth.shape[0]),
+                "projection": str(attrs[p + "projection"]),
+                "near": float(attrs[p + "near"]),
+                "far": float(attrs[p + "far"]),
+                "world_to_light": np.asarray(attrs[p + "worldToLight"], np.float64),
+            }
+            if entry["projection"] == "perspective":
+                entry["fov_x"] = float(attrs[p + "fovX"])
+            else:
+                entry["half_width"] = float(attrs[p + "halfWidth"])
+                entry["half_height"] = float(attrs[p + "halfHeight"])
+        except KeyError as e:
+            raise FrameError(
+                f"{path}: shadow map {name!r} lacks {e.args[0]!r}"
+            ) from None
+        if entry["world_to_light"].shape != (4, 4):
+            raise FrameError(f"{path}: {p}worldToLight is not a 4x4 matrix")
+        entry["depth"] = depth
+        out.append(entry)
+    return out
 
 
 def read_frame(path: str | os.PathLike) -> Frame:
@@ -542,8 +668,13 @@ __all__ = [
     "META",
     "REFERENCES",
     "REFERENCE_NAMES",
+    "SHADOW_MAPS",
     "SSR_LAYERS",
     "STDERR_LAYER",
+    "UNSHADOWED_LAYER",
+    "direct_layers",
+    "read_shadow_maps",
+    "shadow_layer",
     "SUPERSAMPLED_LAYER",
     "Frame",
     "FrameError",
