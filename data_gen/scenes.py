@@ -789,9 +789,9 @@ def _lights(index: int):
         "irradiance": _rgb([0.9, 0.95, 1.0]),
     }
     d["floor"] = _floor(3.2, _diffuse([0.7, 0.68, 0.64]))
-    d["wall"] = {  # z = -1.5, normal +z, facing the camera
+    d["wall"] = {  # z = -1.5, normal +z, 1.8 m high: sky above it
         "type": "rectangle",
-        "to_world": T.translate([0.0, 1.3, -1.5]) @ T.scale([3.2, 1.3, 1.0]),
+        "to_world": T.translate([0.0, 0.9, -1.5]) @ T.scale([3.2, 0.9, 1.0]),
         "bsdf": _diffuse([0.55, 0.6, 0.7]),
     }
     d["box_red"] = _box(
