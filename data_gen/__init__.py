@@ -18,6 +18,11 @@ Main entry points:
 - `render_ssr(mi_scene, gbuffer, camera, spp=...)`: ray-traced reflections
   along the G-buffer's GGX lobes (`refs=("beauty", "ssr")` writes
   `ref_ssr.exr`); `read_ssr(path)` reads it back without Mitsuba.
+- `render_direct(mi_scene, sensor)` and `render_shadow_maps(mi_scene, size)`:
+  the delta lights' direct illumination at the G-buffer's points and their
+  depth maps (`refs=("beauty", "direct")` writes `ref_direct.exr` and
+  `shadow_maps.exr`); `read_direct` and `read_shadow_maps` read them back
+  without Mitsuba; `emitter_table(mi_scene)` is `meta.json`'s `emitters`.
 - `render_gbuffer(scene, sensor)`: an `ssfx.GBuffer` and `ssfx.Camera` from a
   loaded Mitsuba scene and sensor (no files).
 - `load_frame(scene, index, resolution)`: a loaded scene, sensor and frame
@@ -41,6 +46,13 @@ from .camera import (
     camera_from_spec as camera_from_spec,
     make_sensor as make_sensor,
     sensor_dict as sensor_dict,
+)
+from .direct import (
+    emitter_table as emitter_table,
+    read_direct as read_direct,
+    read_shadow_maps as read_shadow_maps,
+    render_direct as render_direct,
+    render_shadow_maps as render_shadow_maps,
 )
 from .gbuffer import (
     material_table as material_table,

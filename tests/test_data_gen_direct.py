@@ -287,6 +287,33 @@ def test_frame_accessors_explain_what_is_missing(lights_frame, tmp_path):
     assert frame.materials() == lights_frame.materials()
 
 
+def test_frames_resume_conflict_and_gain_the_direct_reference(lights_frame, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(lights_frame.path.parent, out / "lights")
+    opts = dict(resolution=(64, 48), spp=2, passes=1, frames=1, progress=False,
+                previews=False)  # fmt: skip
+    meta = lights_frame.meta
+    # The same request is skipped; another shadow-map size is a conflict.
+    data_gen.render_scene("lights", out, refs=("beauty", "direct"), shadow_size=128,
+                          **opts)  # fmt: skip
+    assert frames.read_meta(out / "lights" / "frame_0000") == meta
+    with pytest.raises(data_gen.FrameConflictError, match="direct"):
+        data_gen.render_scene("lights", out, refs=("beauty", "direct"),
+                              shadow_size=64, **opts)  # fmt: skip
+    # A beauty-only frame gets the direct reference added, the rest kept.
+    small = dict(opts, resolution=(16, 12))
+    (folder,) = data_gen.render_scene("lights", tmp_path / "small", **small)
+    before = (folder / "gbuffer.exr").read_bytes()
+    assert "emitters" in frames.read_meta(folder)
+    data_gen.render_scene("lights", tmp_path / "small", refs=("beauty", "direct"),
+                          shadow_size=16, **small)  # fmt: skip
+    meta = frames.read_meta(folder)
+    assert meta["refs"] == ["beauty", "direct"] and meta["refs_rendered"] == ["direct"]
+    assert (folder / "gbuffer.exr").read_bytes() == before
+    assert {"ref_direct.exr", "shadow_maps.exr"} <= set(meta["files"])
+    assert frames.read_frame(folder).shadow_maps()[0]["size"] == 16
+
+
 def test_reading_needs_no_mitsuba(lights_frame):
     path = lights_frame.path
     code = (
