@@ -421,10 +421,10 @@ class Frame:
         """
         value = self.meta.get("emitters")
         if not isinstance(value, list):
+            hint = render_hint("direct", self.scene)[:-1] + " --force`"
             raise FrameError(
                 f"{self.path}: {META} has no emitter list (rendered before it "
-                f"existed; render the frame again with "
-                f"{render_hint('direct', self.scene)} --force)"
+                f"existed; render the frame again with {hint})"
             )
         return value
 
