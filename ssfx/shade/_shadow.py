@@ -1,0 +1,215 @@
+"""Shadow maps: a light's depth image, filtered into a shadow term (PCF).
+
+A `ShadowMap` is the depth of the first surface seen from a light, rendered
+with the camera conventions of the G-buffer (light space `+x` right, `+y`
+up, `+z` along the view; depth along `+z`, world units; `+inf` where nothing
+is hit), in a perspective projection (spot lights, the six faces of a point
+light's cube) or an orthographic one (directional lights).
+
+`shadow_visibility` projects each G-buffer point `p` into the map (depth
+`z_p` along the light's axis, texel position `(u, v)`) and compares it with
+the stored depths around it, percentage-closer filtering (Reeves et al.
+1987): each texel `t` within the kernel passes with
+
+    lit(t) = sigmoid((d_t + bias - z_p) / softness),
+
+(`ssfx.smooth_step`; the hard test as `softness -> 0`) and the texels are
+combined with bilinear weights of `(u, v)` (the hardware 2x2 PCF) on a
+square of `(2 K + 1)^2` offsets, offset `o` weighing
+`clip(pcf_radius + 1/2 - |o|_inf, 0, 1)` (`K = ShadowConfig.max_radius`), so
+the term is continuous in the point, the bias, the softness and the kernel
+radius, which a fit can tune (`ShadowParams`). A point outside every map of
+the light (behind it, beyond its frustum) is lit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._camera import _as_float
+from .._checks import check_choice, check_int, check_shape, check_type
+from .._gbuffer import GBuffer
+from .._params import Params, param
+from .._safe import safe_div, smooth_step
+
+PROJECTIONS = ("perspective", "orthographic")
+
+
+class ShadowMap(eqx.Module):
+    """One depth image seen from a light.
+
+    **Arguments:**
+
+    - `depth`: `(H, W)` depth along the light's `+z` axis, world units,
+      `+inf` where no surface is seen.
+    - `world_to_light`: 4x4 rigid transform, world to light space (`+x`
+      right, `+y` up, `+z` forward; column vectors).
+    - `projection`: `"perspective"` or `"orthographic"`.
+    - `fov_x`: full horizontal field of view, radians (perspective).
+    - `half_width`, `half_height`: half extents of the view, world units
+      (orthographic).
+    """
+
+    depth: Float[Array, "H W"] = eqx.field(converter=_as_float)
+    world_to_light: Float[Array, "4 4"] = eqx.field(converter=_as_float)
+    projection: str = eqx.field(static=True, default="perspective")
+    fov_x: Float[Array, ""] = eqx.field(converter=_as_float, default=np.pi / 2)
+    half_width: Float[Array, ""] = eqx.field(converter=_as_float, default=1.0)
+    half_height: Float[Array, ""] = eqx.field(converter=_as_float, default=1.0)
+
+    def __check_init__(self):
+        check_shape("depth", self.depth, (None, None), "(height, width)")
+        check_shape("world_to_light", self.world_to_light, (4, 4))
+        check_choice("projection", self.projection, PROJECTIONS)
+
+    @classmethod
+    def from_record(cls, record) -> ShadowMap:
+        """A map from one entry of `Frame.shadow_maps()` (keys `depth`,
+        `world_to_light`, `projection`, `fov_x` or `half_width`/`half_height`)."""
+        return cls(
+            depth=np.asarray(record["depth"], np.float32),
+            world_to_light=np.asarray(record["world_to_light"], np.float32).reshape(
+                4, 4
+            ),
+            projection=str(record["projection"]),
+            fov_x=float(record.get("fov_x", np.pi / 2)),
+            half_width=float(record.get("half_width", 1.0)),
+            half_height=float(record.get("half_height", 1.0)),
+        )
+
+
+class ShadowParams(Params):
+    """Continuous (fittable) values of `shadow_visibility`.
+
+    - `bias`: depth bias, world units (>= 0): a stored depth within `bias`
+      in front of the point still lets it be lit (against self-shadowing
+      "acne" of a map's finite resolution).
+    - `softness`: width of the depth comparison, world units (> 0).
+    - `pcf_radius`: kernel radius, texels of the map (>= 0; 0 is the 2x2
+      bilinear comparison alone).
+    """
+
+    bias: Float[Array, ""] = param(0.02, unit="world units", ge=0)
+    softness: Float[Array, ""] = param(0.002, unit="world units", gt=0)
+    pcf_radius: Float[Array, ""] = param(1.0, unit="pixels", ge=0)
+
+
+class ShadowConfig(eqx.Module):
+    """Static settings of `shadow_visibility`: `max_radius`, the half-width
+    of the offset square in texels (`pcf_radius` beyond `max_radius - 1/2`
+    is cut off; default 2)."""
+
+    max_radius: int = eqx.field(static=True, default=2)
+
+    def __check_init__(self):
+        check_int("max_radius", self.max_radius, minimum=0)
+
+
+def _project(m: ShadowMap, p: tuple) -> tuple[Array, Array, Array, Array]:
+    """Texel coordinates `(u, v)` (continuous, texel centres at `i + 1/2`),
+    depth along the axis, and whether the point lies in the map's frustum."""
+    w2l = m.world_to_light
+    q = [
+        w2l[i, 0] * p[0] + w2l[i, 1] * p[1] + w2l[i, 2] * p[2] + w2l[i, 3]
+        for i in range(3)
+    ]
+    hgt, wid = m.depth.shape
+    if m.projection == "perspective":
+        f = wid / (2.0 * jnp.tan(m.fov_x / 2.0))
+        front = q[2] > 1e-6
+        z = jnp.where(front, q[2], 1.0)
+        u = f * q[0] / z + wid / 2.0
+        v = -f * q[1] / z + hgt / 2.0
+    else:
+        front = q[2] > 0
+        u = (q[0] / m.half_width + 1.0) * (wid / 2.0)
+        v = (1.0 - q[1] / m.half_height) * (hgt / 2.0)
+    inside = front & (u >= 0) & (u <= wid) & (v >= 0) & (v <= hgt)
+    return u, v, q[2], inside
+
+
+def _pcf(m: ShadowMap, u, v, z, params: ShadowParams, config: ShadowConfig) -> Array:
+    hgt, wid = m.depth.shape
+    depth = m.depth
+    far = jnp.where(jnp.isfinite(depth), depth, 0.0)
+    empty = ~jnp.isfinite(depth)
+    x = u - 0.5
+    y = v - 0.5
+    x0 = jnp.floor(jax.lax.stop_gradient(x))
+    y0 = jnp.floor(jax.lax.stop_gradient(y))
+    fx, fy = x - x0, y - y0
+    k = config.max_radius
+    total = jnp.zeros_like(u)
+    weight_sum = jnp.zeros_like(u)
+    for oy in range(-k, k + 1):
+        for ox in range(-k, k + 1):
+            w_o = jnp.clip(params.pcf_radius + 0.5 - max(abs(ox), abs(oy)), 0.0, 1.0)
+            lit = 0.0
+            for dy, wy in ((0, 1.0 - fy), (1, fy)):
+                for dx, wx in ((0, 1.0 - fx), (1, fx)):
+                    cx = jnp.clip(x0 + ox + dx, 0, wid - 1).astype(jnp.int32)
+                    cy = jnp.clip(y0 + oy + dy, 0, hgt - 1).astype(jnp.int32)
+                    d = far[cy, cx]
+                    t = smooth_step(d + params.bias - z, params.softness)
+                    t = jnp.where(empty[cy, cx], 1.0, t)
+                    lit = lit + wx * wy * t
+            total = total + w_o * lit
+            weight_sum = weight_sum + w_o
+    return safe_div(total, weight_sum, fallback=1.0)
+
+
+def shadow_visibility(
+    gbuffer: GBuffer,
+    maps: ShadowMap | Sequence[ShadowMap],
+    params: ShadowParams = ShadowParams(),  # noqa: B008 (immutable)
+    *,
+    config: ShadowConfig = ShadowConfig(),  # noqa: B008 (immutable, static)
+) -> Float[Array, "h w"]:
+    """A light's shadow term at every G-buffer point, from its shadow map(s).
+
+    **Arguments:**
+
+    - `gbuffer`: the frame's G-buffer (`position` is read).
+    - `maps`: the light's `ShadowMap`, or the six faces of a point light's
+      cube (a point uses the face whose frustum holds it; on a shared edge,
+      the mean of the faces).
+    - `params`: `ShadowParams` (bias, softness, kernel radius).
+    - `config`: `ShadowConfig` (largest kernel).
+
+    **Returns:** `(h, w)` visibility in [0, 1] (1 lit), the `visibility`
+    entry of `ssfx.shade.shade` for that light.
+    """
+    check_type("gbuffer", gbuffer, GBuffer)
+    check_type("params", params, ShadowParams)
+    check_type("config", config, ShadowConfig)
+    maps = [maps] if isinstance(maps, ShadowMap) else list(maps)
+    if not maps:
+        raise ValueError("`maps` must hold at least one ShadowMap")
+    for i, m in enumerate(maps):
+        check_type(f"maps[{i}]", m, ShadowMap)
+    params = params.checked()
+    sky = gbuffer.sky
+    p = tuple(jnp.where(sky, 0.0, gbuffer.position[..., i]) for i in range(3))
+    total = jnp.zeros(gbuffer.shape, gbuffer.position.dtype)
+    count = jnp.zeros_like(total)
+    for m in maps:
+        u, v, z, inside = _project(m, p)
+        vis = _pcf(m, u, v, z, params, config)
+        total = total + jnp.where(inside, vis, 0.0)
+        count = count + inside
+    return jnp.where(count > 0, safe_div(total, count), 1.0)
+
+
+__all__ = [
+    "PROJECTIONS",
+    "ShadowConfig",
+    "ShadowMap",
+    "ShadowParams",
+    "shadow_visibility",
+]
