@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -120,30 +121,42 @@ def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([u1.ravel(), u2.ravel()]), (w1 * w2).ravel()
 
 
+def _concentric_disk(u1: Array, u2: Array) -> tuple[Array, Array]:
+    """Shirley and Chiu's concentric map of the unit square onto the disk
+    (the map Mitsuba's visible-normal sampler starts from)."""
+    x, y = 2.0 * u1 - 1.0, 2.0 * u2 - 1.0
+    steep = jnp.abs(x) < jnp.abs(y)
+    r = jnp.where(steep, y, x)
+    rp = jnp.where(steep, x, y)
+    phi = 0.25 * np.pi * safe_div(rp, r)
+    phi = jnp.where(steep, 0.5 * np.pi - phi, phi)
+    return r * jnp.cos(phi), r * jnp.sin(phi)
+
+
 def _visible_normals(mu: Array, alpha: Array, u1: Array, u2: Array) -> Vec3:
-    """Microfacet normals `m` of the GGX visible-normal distribution (Heitz
-    2018) for the view `(sqrt(1 - mu^2), 0, mu)` in the local frame `n = z`,
-    at the points `(u1, u2)` of the unit square (`mu` broadcasts against them)."""
+    """Microfacet normals `m` of the GGX visible-normal distribution for the
+    view `(sqrt(1 - mu^2), 0, mu)` in the local frame `n = z`, at the points
+    `(u1, u2)` of the unit square (`mu` broadcasts against them).
+
+    The same map of the square as Mitsuba's sampler (a concentric disk,
+    projected on the stretched hemisphere, as slopes): the quadrature of the
+    interface integrals then has Mitsuba's nodes, and so its values. (A
+    Gauss-Legendre rule over a map with the disk's diagonal kinks is ~2% off
+    the converged integral; matching Mitsuba means matching that.)
+    """
     sin = safe_sqrt(1.0 - mu * mu)
-    # Stretch the view to the hemisphere configuration.
-    vx, vz = alpha * sin, mu
+    vx, vz = alpha * sin, mu  # the stretched view (phi = 0)
     vlen = jnp.sqrt(vx * vx + vz * vz)
-    vx, vz = vx / vlen, vz / vlen
-    # An orthonormal basis (t1, t2, v) with t2 = y.
-    t1x, t1z = vz, -vx
-    r = jnp.sqrt(u1)
-    phi = 2.0 * np.pi * u2
-    p1, p2 = r * jnp.cos(phi), r * jnp.sin(phi)
-    s = 0.5 * (1.0 + vz)
-    p2 = (1.0 - s) * jnp.sqrt(jnp.maximum(1.0 - p1 * p1, 0.0)) + s * p2
-    p3 = jnp.sqrt(jnp.maximum(1.0 - p1 * p1 - p2 * p2, 0.0))
-    nx = p1 * t1x + p3 * vx
-    ny = p2
-    nz = p1 * t1z + p3 * vz
-    # Unstretch.
-    mx, my, mz = alpha * nx, alpha * ny, jnp.maximum(nz, 1e-12)
-    mlen = jnp.sqrt(mx * mx + my * my + mz * mz)
-    return mx / mlen, my / mlen, mz / mlen
+    cos_i, sin_i = vz / vlen, vx / vlen
+    px, py = _concentric_disk(u1, u2)
+    s = 0.5 * (1.0 + cos_i)
+    py = (1.0 - s) * safe_sqrt(1.0 - px * px) + s * py
+    pz = safe_sqrt(1.0 - px * px - py * py)
+    norm = safe_div(1.0, sin_i * py + cos_i * pz)
+    slope_x = (cos_i * py - sin_i * pz) * norm * alpha
+    slope_y = px * norm * alpha
+    mlen = jnp.sqrt(slope_x * slope_x + slope_y * slope_y + 1.0)
+    return -slope_x / mlen, -slope_y / mlen, 1.0 / mlen
 
 
 def _interface_integrals(
@@ -180,6 +193,14 @@ def _interface_integrals(
     return jnp.sum(jnp.where(ok, g1 * weight, 0.0) * w, axis=-1)
 
 
+@jax.jit
+def _tabulate(alpha: Array, eta: Array) -> tuple[Array, Array]:
+    mu = jnp.maximum(jnp.linspace(0.0, 1.0, TRANSMITTANCE_RES, dtype=alpha.dtype), 1e-6)
+    table = _interface_integrals(mu, alpha, eta, 32, transmit=True)
+    inner = _interface_integrals(mu, alpha, 1.0 / eta, 128, transmit=False)
+    return table, 2.0 * jnp.mean(inner * mu)
+
+
 def rough_transmittance(
     alpha: Float[ArrayLike, ""], eta: Float[ArrayLike, ""]
 ) -> tuple[Float[Array, " res"], Float[Array, ""]]:
@@ -195,13 +216,9 @@ def rough_transmittance(
     internal diffuse reflectance (`R_int` the reflectance seen from inside,
     relative index `1 / eta`, 128x128 nodes). Differentiable in both.
     """
-    alpha = jnp.maximum(jnp.asarray(alpha), MIN_ALPHA)
-    eta = jnp.asarray(eta)
     dtype = jnp.result_type(alpha, eta, jnp.float32)
-    mu = jnp.maximum(jnp.linspace(0.0, 1.0, TRANSMITTANCE_RES, dtype=dtype), 1e-6)
-    table = _interface_integrals(mu, alpha, eta, 32, transmit=True)
-    inner = _interface_integrals(mu, alpha, 1.0 / eta, 128, transmit=False)
-    return table, 2.0 * jnp.mean(inner * mu)
+    alpha = jnp.maximum(jnp.asarray(alpha, dtype), MIN_ALPHA)
+    return _tabulate(alpha, jnp.asarray(eta, dtype))
 
 
 def lerp_table(table: Array, mu: Array) -> Array:

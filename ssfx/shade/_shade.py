@@ -68,6 +68,14 @@ from ._scene import POINT_CONE, Lights, Materials
 
 CULLING = ("none", "tiled", "clustered")
 
+#: Largest world coordinate the pass shades (squared distances stay finite
+#: in float32); a pixel beyond it is left unlit.
+MAX_COORDINATE = 1e15
+
+#: A local light closer to a point than this (world units) does not light it
+#: (the inverse-square law has no finite value at the light).
+MIN_DISTANCE = 1e-6
+
 
 class ShadeConfig(eqx.Module):
     """Static settings of `shade` (changing one recompiles).
@@ -111,6 +119,8 @@ class _Surface(eqx.Module):
     row: Array | None  # flat offset of the pixel's transmittance row
     table: Array | None
     lit: Array  # covered pixels with a shading model
+    rho: tuple  # diffuse albedo (0 where unusable)
+    sky: Array  # no surface, or one the pass cannot use
 
 
 def _surface(gbuffer: GBuffer, camera: Camera, materials: Materials) -> _Surface:
@@ -125,14 +135,30 @@ def _surface(gbuffer: GBuffer, camera: Camera, materials: Materials) -> _Surface
     def per_pixel(table_column):
         return jnp.take(jnp.asarray(table_column, dtype), mid)
 
-    x = tuple(gbuffer.position[..., i] for i in range(3))
-    n = tuple(gbuffer.normal[..., i] for i in range(3))
+    # A covered pixel whose position, normal or albedo is not a usable number
+    # (NaN, inf, beyond MAX_COORDINATE) is left unlit, and its values are
+    # replaced before any arithmetic sees them (finite gradients).
+    def usable(a, bound):
+        return jnp.all(jnp.isfinite(a) & (jnp.abs(a) < bound), axis=-1)
+
+    good = (
+        usable(gbuffer.position, MAX_COORDINATE)
+        & usable(gbuffer.normal, 2.0)
+        & usable(gbuffer.albedo, MAX_COORDINATE)
+        & jnp.isfinite(gbuffer.roughness)
+    )
+    sky = sky | ~good
+    mid = jnp.where(sky, 0, mid)
+    position = jnp.where(good[..., None], gbuffer.position, 0.0)
+    normal = jnp.where(good[..., None], gbuffer.normal, 0.0)
+    x = tuple(position[..., i] for i in range(3))
+    n = tuple(normal[..., i] for i in range(3))
     o = camera.origin.astype(dtype)
     v = unit(tuple(o[i] - x[i] for i in range(3)), (0.0, 0.0, 1.0))
     cos_v = dot(n, v)
-    alpha = jnp.maximum(gbuffer.roughness, MIN_ALPHA)
+    alpha = jnp.where(good, jnp.clip(gbuffer.roughness, MIN_ALPHA, 1e3), 1.0)
     lit = ~sky & (per_pixel(np.asarray(models != "none", np.float32)) > 0)
-    rho = tuple(gbuffer.albedo[..., i] for i in range(3))
+    rho = tuple(jnp.where(good, gbuffer.albedo[..., i], 0.0) for i in range(3))
 
     diffuse_mask = per_pixel(is_.get("diffuse", np.zeros(count, np.float32)))
     diffuse = [diffuse_mask * rho[i] / np.pi for i in range(3)]
@@ -176,6 +202,8 @@ def _surface(gbuffer: GBuffer, camera: Camera, materials: Materials) -> _Surface
         row=row,
         table=table,
         lit=lit,
+        rho=rho,
+        sky=sky,
     )
 
 
@@ -262,7 +290,9 @@ def _local_irradiance(s: _Surface, row) -> tuple[tuple, tuple]:
     p = (row[_P], row[_P + 1], row[_P + 2])
     dx = tuple(p[i] - s.x[i] for i in range(3))
     d2 = dot(dx, dx)
-    inv_d = jax.lax.rsqrt(jnp.maximum(d2, 1e-30))
+    # A light within MIN_DISTANCE of the point (on the surface) lights nothing.
+    away = d2 > MIN_DISTANCE**2
+    inv_d = jnp.where(away, jax.lax.rsqrt(jnp.where(away, d2, 1.0)), 0.0)
     wl = tuple(dx[i] * inv_d for i in range(3))
     # Spot falloff (Mitsuba's `spot`): the angle of -wl to the axis.
     cos_t = -dot(wl, (row[_A], row[_A + 1], row[_A + 2]))
@@ -511,11 +541,7 @@ def shade(
 
     env = lights.environment.astype(dtype)
     av = 1.0 if ambient_visibility is None else jnp.asarray(ambient_visibility, dtype)
-    sky = gbuffer.sky_for(camera)
-    out = [
-        jnp.where(sky, 0.0, acc[i] + env[i] * gbuffer.albedo[..., i] * av)
-        for i in range(3)
-    ]
+    out = [jnp.where(s.sky, 0.0, acc[i] + env[i] * s.rho[i] * av) for i in range(3)]
     return jnp.stack(out, axis=-1)
 
 
