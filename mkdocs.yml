@@ -92,6 +92,7 @@ nav:
   - Screen-space reflections: ssr.md
   - Antialiasing: aa.md
   - Depth of field: dof.md
+  - Deferred shading: shading.md
   - Fitting: fitting.md
   - Reference tests: reference_tests.md
   - Dependencies: dependencies.md
@@ -103,6 +104,7 @@ nav:
       - ssfx.ssr: api/ssr.md
       - ssfx.dof: api/dof.md
       - ssfx.aa: api/aa.md
+      - ssfx.shade: api/shade.md
       - ssfx.fit: api/fit.md
       - ssfx.presets: api/presets.md
       - ssfx.frames: api/frames.md

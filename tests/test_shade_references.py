@@ -115,8 +115,9 @@ def test_shadow_maps_find_the_shadows_and_their_error_is_reported(frame):
         gt = frame["direct"][f"visible_{k}"]
         reached = covered & (frame["direct"][f"light_{k}"].sum(-1) > 0)
         wrong = np.mean(np.abs(v - gt)[reached] > 0.5)
-        # Shadow-map aliasing at 128^2 texels: a few percent of the pixels.
-        assert wrong < 0.06, (k, wrong)
+        # Shadow-map aliasing at 128^2 texels: under 1% of the pixels (0.1-0.4%
+        # measured, docs/shading.md).
+        assert wrong < 0.01, (k, wrong)
         vis[frame["index"][k]] = jnp.asarray(v)
     out = np.asarray(S.shade(gb, cam, lights, mats, visibility=vis))
     ref = frame["direct"][""]

@@ -15,6 +15,11 @@
   default) on the committed references, each minus the ray-traced AV, with
   the MSE over all surface pixels of the frame in the titles.
 
+- `shade.png` (docs/shading.md): `ssfx.shade` on the committed `lights`
+  frame next to Mitsuba's direct light, with ray-traced visibility and with
+  shadow maps, the differences, and the light-list lengths of tiled and
+  clustered culling for 256 bounded lights scattered over the frame.
+
 `python docs/figures/make_figures.py NAME.png ...` draws only those.
 
 Deterministic; each PNG is well under 200 KB.
@@ -386,11 +391,129 @@ def ao_gtao_denoise_figure(path: Path, radius: float = 1.0) -> None:
     plt.close(fig)
 
 
+def _reinhard(x):
+    return np.clip(x / (1.0 + x), 0, 1) ** (1 / 2.2)
+
+
+def shade_figure(path: Path) -> None:
+    """ssfx.shade vs Mitsuba on the lights frame; light-list lengths."""
+    import collections
+
+    from ssfx import shade as S
+
+    frame = read_frame(REFERENCES / "lights" / "frame_0000")
+    gb, cam = frame.gbuffer, frame.camera
+    emitters = frame.emitters()
+    lights = S.Lights.from_emitters(emitters)
+    mats = S.Materials.from_records(frame.materials())
+    index = S.light_index(emitters)
+    direct = frame.direct()
+    ref = direct[""]
+    traced = {i: jnp.asarray(direct[f"visible_{k}"]) for k, i in index.items()}
+    exact = np.asarray(S.shade(gb, cam, lights, mats, visibility=traced))
+    maps = collections.defaultdict(list)
+    for rec in frame.shadow_maps():
+        maps[rec["light"]].append(S.ShadowMap.from_record(rec))
+    params = S.ShadowParams(bias=0.1, softness=0.002, pcf_radius=0.0)
+    mapped = {index[k]: S.shadow_visibility(gb, m, params) for k, m in maps.items()}
+    shadowed = np.asarray(S.shade(gb, cam, lights, mats, visibility=mapped))
+
+    # 256 bounded lights over the frame's surfaces, for the light lists.
+    rng = np.random.default_rng(0)
+    pos = np.asarray(gb.position)[~np.asarray(gb.sky)]
+    lo, hi = pos.min(0), pos.max(0)
+    many = S.Lights.create(
+        points=[
+            {"position": rng.uniform(lo, hi), "intensity": 1.0, "radius": 0.6}
+            for _ in range(256)
+        ]
+    )
+    tiled = S.light_lists(gb, cam, many, S.ShadeConfig(culling="tiled", tile_px=8,
+                                                       max_lights=256))  # fmt: skip
+    clustered = S.light_lists(
+        gb, cam, many,
+        S.ShadeConfig(culling="clustered", tile_px=8, depth_slices=8, max_lights=256),
+    )  # fmt: skip
+
+    fig, axes = plt.subplots(2, 4, figsize=(10, 4.6))
+    mse_exact = float(np.mean((exact - ref) ** 2))
+    mse_maps = float(np.mean((shadowed - ref) ** 2))
+    panels = [
+        ("Mitsuba direct (ref_direct)", _reinhard(ref), None),
+        ("ssfx.shade, ray-traced visibility", _reinhard(exact), None),
+        (
+            f"|difference| x 1e4\nMSE {mse_exact:.1e}",
+            np.abs(exact - ref).max(-1) * 1e4,
+            (0, 1),
+        ),
+        ("ssfx.shade, 128^2 shadow maps", _reinhard(shadowed), None),
+    ]
+    for ax, (title, image, rng_) in zip(axes[0], panels, strict=True):
+        if rng_ is None:
+            ax.imshow(image, interpolation="nearest")
+        else:
+            ax.imshow(
+                image, cmap="magma", vmin=rng_[0], vmax=rng_[1], interpolation="nearest"
+            )
+        ax.set_title(title, fontsize=8)
+    diff = (shadowed - ref).sum(-1)
+    im = axes[1, 0].imshow(
+        diff, cmap="RdBu_r", vmin=-0.5, vmax=0.5, interpolation="nearest"
+    )
+    axes[1, 0].set_title(
+        f"shadow maps - ref (sum of RGB)\nMSE {mse_maps:.1e}", fontsize=8
+    )
+    fig.colorbar(im, ax=axes[1, 0], fraction=0.046)
+    counts_t = np.asarray(tiled.count)
+    counts_c = np.asarray(clustered.count).max(-1)
+    sl = np.asarray(clustered.count)
+    for ax, (title, c) in zip(
+        axes[1, 1:3],
+        (
+            (
+                f"tiled: lights per 8x8 tile\n(mean {counts_t.mean():.0f} of 256)",
+                counts_t,
+            ),
+            (
+                f"clustered: longest slice list\n(mean list {sl[sl > 0].mean():.0f})",
+                counts_c,
+            ),
+        ),
+        strict=True,
+    ):
+        im = ax.imshow(
+            c,
+            cmap="viridis",
+            vmin=0,
+            vmax=max(1, counts_t.max()),
+            interpolation="nearest",
+        )
+        ax.set_title(title, fontsize=8)
+        fig.colorbar(im, ax=ax, fraction=0.046)
+    axes[1, 3].hist(sl[sl > 0].ravel(), bins=30, color="C1", alpha=0.8, label="cluster")
+    axes[1, 3].hist(counts_t.ravel(), bins=30, color="C0", alpha=0.6, label="tile")
+    axes[1, 3].set_title("list lengths", fontsize=8)
+    axes[1, 3].legend(fontsize=7)
+    axes[1, 3].tick_params(labelsize=7)
+    for ax in list(axes[0]) + list(axes[1, :3]):
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(
+        "Deferred shading of the committed 96x72 lights frame (two point lights, a "
+        "spot, a sun; diffuse, Cu, plastic)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata=PNG_META)
+    plt.close(fig)
+
+
 FIGURES = {
     "camera_space.png": camera_space_figure,
     "projection.png": projection_figure,
     "ao_sao.png": ao_sao_figure,
     "ao_gtao_denoise.png": ao_gtao_denoise_figure,
+    "shade.png": shade_figure,
 }
 
 

@@ -89,6 +89,9 @@ class ShadeConfig(eqx.Module):
       group).
     - `depth_slices`: depth slices per tile for clustered culling (default 16).
     - `max_lights`: length of a tile's (or cluster's) light list (default 64).
+      Clustered culling first gathers each tile's lights into a list of
+      `depth_slices * max_lights` (the most its clusters can hold), then
+      splits it by slice.
     """
 
     culling: str = eqx.field(static=True, default="none")
@@ -430,9 +433,12 @@ def light_lists(
     cam = jax.lax.stop_gradient(camera)
     zmin, zmax = jax.lax.stop_gradient((zmin, zmax))
     inside = _sphere_in_tiles(cam, centres, radius, ty, tx, tile, zmin, zmax)
-    lists = _select(inside, config.max_lights)
     if config.culling == "tiled":
-        return lists
+        return _select(inside, config.max_lights)
+    # A tile's lights are the union of its clusters' lists: at most
+    # `depth_slices * max_lights` of them without some cluster overflowing.
+    tile_capacity = min(lights.count, config.depth_slices * config.max_lights)
+    lists = _select(inside, tile_capacity)
     # Clustered: split each tile's list by exponential depth slices.
     lo, hi = _depth_range(zmin, zmax)
     z0, z1 = _slice_edges(zmin, zmax, lo, hi, config.depth_slices)
@@ -449,15 +455,9 @@ def light_lists(
         jnp.broadcast_to(lists.index[:, :, None, :], meets.shape), sub.index, axis=-1
     )
     count = jnp.where(
-        lists.count[..., None] > config.max_lights, lists.count[..., None], sub.count
+        lists.count[..., None] > tile_capacity, lists.count[..., None], sub.count
     )
     return LightLists(index=index, valid=sub.valid, count=count)
-
-
-def depth_slice(view_z: Array, lo: Array, hi: Array, slices: int) -> Array:
-    """The exponential depth slice of each depth in `[lo, hi]` (clustered culling)."""
-    t = jnp.log(jnp.maximum(view_z, lo) / lo) / jnp.log(hi / lo)
-    return jnp.clip(jnp.floor(t * slices), 0, slices - 1).astype(jnp.int32)
 
 
 # -- the pass ---------------------------------------------------------------------
@@ -683,7 +683,6 @@ __all__ = [
     "CULLING",
     "LightLists",
     "ShadeConfig",
-    "depth_slice",
     "light_lists",
     "shade",
 ]
