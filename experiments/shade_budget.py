@@ -2,7 +2,8 @@
 
     .venv/bin/ssfx render lights --out experiments/out/lights_budget --res 192x144 \\
         --spp 512 --passes 4 --refs beauty,direct --shadow-size 512
-    .venv/bin/python -m experiments.shade_budget experiments/out/lights_budget/lights/frame_0000
+    .venv/bin/python -m experiments.shade_budget \\
+        experiments/out/lights_budget/lights/frame_0000
 
 On a frame lit by delta lights only (no environment), `ssfx.shade` with the
 frame's shadow maps is compared with the path-traced beauty, then with one
