@@ -40,7 +40,11 @@ def _read_color(path: str | os.PathLike, frame: _frames.Frame) -> np.ndarray:
 
 def _check_not_an_input(out: Path, frame: _frames.Frame) -> None:
     """Refuse to write over a file the effect reads (even with `--force`)."""
-    names = [_frames.GBUFFER, *(r.file for r in _frames.REFERENCES.values())]
+    names = [
+        _frames.GBUFFER,
+        _frames.SHADOW_MAPS,
+        *(r.file for r in _frames.REFERENCES.values()),
+    ]
     for name in names:
         source = frame.path / name
         if source.exists() and out.resolve() == source.resolve():

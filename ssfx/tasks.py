@@ -12,9 +12,10 @@ from ._task import Sample as Sample, Task as Task
 from .aa._task import TASKS as _AA
 from .ao._task import TASKS as _AO
 from .dof._task import TASKS as _DOF
+from .shade._task import TASKS as _SHADE
 from .ssr._task import TASKS as _SSR
 
-TASKS: dict[str, Task] = {t.name: t for t in (*_AO, *_DOF, *_AA, *_SSR)}
+TASKS: dict[str, Task] = {t.name: t for t in (*_AO, *_DOF, *_AA, *_SSR, *_SHADE)}
 """Task name -> `Task`, in the order the commands list them."""
 
 
