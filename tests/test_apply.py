@@ -34,6 +34,7 @@ CASES = {
     "mlaa": ("aa_camera_path/frame_0003", [], ""),
     "taa": ("aa_camera_path/frame_0007", [], ""),
     "ssr": ("ssr_mirror/frame_0000", [], ""),
+    "shade": ("lights/frame_0000", [], ""),
 }
 
 

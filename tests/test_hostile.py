@@ -24,6 +24,7 @@ import pytest
 
 import ssfx
 from ssfx import aa, ao, dof, ssr
+from ssfx.shade._task import ShadeTaskParams
 
 from ._ao_scenes import with_view_z
 from .helpers import tilted_camera
@@ -81,7 +82,51 @@ EFFECTS = {
         jax.tree.map(lambda *f: jnp.stack(f),
                      aa.TAAFrame.from_gbuffer(x, g, c, None),
                      aa.TAAFrame.from_gbuffer(x, g, c, c)), p)[0]),
+    "shade": (ShadeTaskParams, lambda g, c, x, p: _shade_task(g, c, p)),
 }  # fmt: skip
+
+
+def _shade_task(gbuffer, camera, params):
+    """The shade task's run: a point light with a shadow map, a spot and a
+    directional light with an orthographic map over a rough plastic."""
+    from ssfx import shade as S
+    from ssfx.shade._task import ShadeInputs, ShadeTaskConfig, shade_run
+
+    lights = S.Lights.create(
+        points=[{"position": (0.5, 1.0, -1.0), "intensity": 3.0}],
+        spots=[
+            {"position": (0.0, 2.0, 0.0), "direction": (0, -1, 0), "intensity": 5.0}
+        ],
+        suns=[{"direction": (0.3, -1.0, 0.2), "irradiance": 1.0}],
+    )
+    with jax.ensure_compile_time_eval():  # the table is tabulated, not traced
+        materials = S.Materials.create(
+            [{"model": "none"}, {"model": "roughplastic", "alpha": 0.3, "eta": 1.5}]
+        )
+    depth = jnp.full((8, 8), 3.0).at[2, 3].set(jnp.inf)
+    maps = (
+        (S.ShadowMap(depth=depth, world_to_light=jnp.eye(4)),),
+        None,
+        (
+            S.ShadowMap(
+                depth=depth,
+                world_to_light=jnp.eye(4),
+                projection="orthographic",
+                half_width=4.0,
+                half_height=3.0,
+            ),
+        ),
+    )
+    inputs = ShadeInputs(
+        layout="hostile",
+        gbuffer=gbuffer,
+        camera=camera,
+        lights=lights,
+        materials=materials,
+        shadow_maps=maps,
+        emitters=(0, 1, 2),
+    )
+    return shade_run(params, inputs, ShadeTaskConfig(max_radius=1), None)[0]
 
 
 def test_every_effect_of_the_task_table_is_covered():

@@ -31,6 +31,7 @@ fit of frames that differ fails naming it (frames of one scene share them).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 
 import equinox as eqx
@@ -52,8 +53,7 @@ from ._shadow import (
     ShadowConfig,
     ShadowMap,
     ShadowParams,
-    _pcf,
-    _project,
+    shadow_visibility,
 )
 
 #: The emitter types the task shades: the delta lights `ref_direct.exr` holds.
@@ -63,26 +63,43 @@ DELTA_TYPES = ("point", "spot", "directional")
 SHADOWS = ("maps", "none")
 
 
+def _as_shadow_param(name: str):
+    """A field declared as `ShadowParams.<name>` is: same default, unit and
+    interval (the task passes it on unchanged)."""
+    spec = ShadowParams.specs()[name]
+    default = next(
+        f.default for f in dataclasses.fields(ShadowParams) if f.name == name
+    )
+    bounds = {}
+    if spec.lo is not None:
+        bounds["ge" if spec.lo_closed else "gt"] = spec.lo
+    if spec.hi is not None:
+        bounds["le" if spec.hi_closed else "lt"] = spec.hi
+    return param(default, unit=spec.unit, **bounds)
+
+
 class ShadeTaskParams(Params):
     """Continuous (fittable) values of the shade task.
 
     - `light_scale`: multiplies every local light's intensity and every
       directional light's irradiance (dimensionless, > 0; 1 shades the lights
       as rendered).
-    - `shadow_bias`: depth bias of the shadow-map test, world units (>= 0):
-      a stored depth within `shadow_bias` in front of a point still lets it
-      be lit (`ShadowParams.bias`).
-    - `shadow_softness`: width of the depth comparison, world units (> 0;
-      `ShadowParams.softness`).
-    - `pcf_radius`: PCF kernel radius in texels of the shadow map (pixels,
-      >= 0; `ShadowParams.pcf_radius`, cut off at
-      `ShadeTaskConfig.max_radius - 1/2`).
+    - `shadow_bias`: `ShadowParams.bias` (world units, >= 0, default 0.02):
+      the depth bias of the shadow-map test, against self-shadowing acne.
+    - `shadow_softness`: `ShadowParams.softness` (world units, > 0, default
+      0.002): the width of the depth comparison.
+    - `pcf_radius`: `ShadowParams.pcf_radius` (pixels: texels of the shadow
+      map, >= 0, default 1): the PCF kernel radius; values beyond
+      `ShadeTaskConfig.max_radius + 1/2` act as that.
+
+    The three shadow fields are declared as `ShadowParams` declares them
+    (default, unit, interval).
     """
 
     light_scale: Float[Array, ""] = param(1.0, unit="dimensionless", gt=0)
-    shadow_bias: Float[Array, ""] = param(0.02, unit="world units", ge=0)
-    shadow_softness: Float[Array, ""] = param(0.002, unit="world units", gt=0)
-    pcf_radius: Float[Array, ""] = param(1.0, unit="pixels", ge=0)
+    shadow_bias: Float[Array, ""] = _as_shadow_param("bias")
+    shadow_softness: Float[Array, ""] = _as_shadow_param("softness")
+    pcf_radius: Float[Array, ""] = _as_shadow_param("pcf_radius")
 
 
 class ShadeTaskConfig(eqx.Module):
@@ -102,7 +119,9 @@ class ShadeTaskConfig(eqx.Module):
       irradiance (W/m^2) at which each local light's volume ends
       (`ssfx.shade.bounded_radius` of its scaled intensity).
     - `max_radius`: `ShadowConfig.max_radius`, the largest PCF kernel
-      (texels).
+      (texels; default 1, the 3x3 offsets: `pcf_radius` up to 1.5 texels,
+      the default 1 included, gives the same image as with more; the PCF's
+      compile time grows with the square of the kernel).
     """
 
     shadows: str = eqx.field(static=True, default="maps")
@@ -111,7 +130,7 @@ class ShadeTaskConfig(eqx.Module):
     depth_slices: int = eqx.field(static=True, default=16)
     max_lights: int = eqx.field(static=True, default=64)
     light_threshold: float | None = eqx.field(static=True, default=None)
-    max_radius: int = eqx.field(static=True, default=2)
+    max_radius: int = eqx.field(static=True, default=1)
 
     def __check_init__(self):
         check_choice("shadows", self.shadows, SHADOWS)
@@ -274,38 +293,48 @@ def _scaled(lights: Lights, scale, threshold: float | None) -> Lights:
     )
 
 
+#: Depth of the blocker `_shadow_terms` puts in front of every texel (finite:
+#: a non-finite depth is an empty texel).
+_BLOCKER = -1e30
+
+
 def _shadow_terms(gbuffer: GBuffer, maps: tuple, params, config) -> dict:
     """`{light number: shadow term}` of every light with maps.
 
     The terms of `shadow_visibility(gbuffer, maps[i], params, config=config)`
-    for every light `i` (each point projected into each face, PCF where a
-    face's frustum holds it, the mean over the faces that do, 1 where none
-    does), with the PCF of every face of one map size in one `vmap`: one
-    traced kernel for all lights and both projections, not one per face (a
-    cube map has six, and the compile time grows with each traced kernel).
+    for every light `i`, with every face of one kind (projection and size)
+    in one `vmap`: one traced PCF kernel per kind for all lights, not one per
+    face (a cube map has six, and the compile time grows with each traced
+    kernel). A light of several faces is lit by the mean of the faces whose
+    frustum holds the point, 1 where none does (`shadow_visibility`'s rule):
+    each face's frustum is found with the same call on a copy of the face
+    whose every texel is a blocker in front of every point (0 inside the
+    frustum, 1 outside; no gradient), in the same `vmap`.
     """
-    sky = gbuffer.sky
-    p = tuple(jnp.where(sky, 0.0, gbuffer.position[..., i]) for i in range(3))
     groups: dict[tuple, list] = collections.defaultdict(list)
     for i, faces in enumerate(maps):
         for m in faces or ():
-            groups[m.depth.shape].append((i, m, *_project(m, p)))
-    identity = jnp.eye(4)
+            groups[(m.projection, m.depth.shape)].append((i, m))
+    frozen = jax.lax.stop_gradient(params)
 
-    def pcf(depth, u, v, z):
-        m = ShadowMap(depth=depth, world_to_light=identity)
-        return _pcf(m, u, v, z, params, config)
+    def one(m, p):
+        return shadow_visibility(gbuffer, m, p, config=config)
 
     total: dict[int, Array] = {}
     count: dict[int, Array] = {}
     for faces in groups.values():
-        depth = jnp.stack([f[1].depth for f in faces])
-        u, v, z = (jnp.stack([f[j] for f in faces]) for j in (2, 3, 4))
-        vis = jax.vmap(pcf)(depth, u, v, z)
-        for f, (i, _, _, _, _, inside) in enumerate(faces):
-            t = jnp.where(inside, vis[f], 0.0)
-            total[i] = t if i not in total else total[i] + t
+        f = len(faces)
+        real = [m for _, m in faces]
+        blocked = [eqx.tree_at(lambda m: m.depth, m, jnp.full_like(m.depth, _BLOCKER))
+                   for m in real]  # fmt: skip
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *real, *blocked)
+        per = jax.tree.map(lambda *xs: jnp.stack(xs), *[params] * f, *[frozen] * f)
+        vis = jax.vmap(one)(stacked, per)
+        for k, (i, _) in enumerate(faces):
+            inside = vis[f + k] < 0.5
+            t = jnp.where(inside, vis[k], 0.0)
             c = inside.astype(vis.dtype)
+            total[i] = t if i not in total else total[i] + t
             count[i] = c if i not in count else count[i] + c
     return {
         i: jnp.where(count[i] > 0, safe_div(total[i], count[i]), 1.0)
