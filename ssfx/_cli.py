@@ -13,7 +13,7 @@
                 [--shadow-size N]
 
 EFFECT is a name of the task table (`ssfx.tasks`): ssao, hbao, gtao, sao,
-dof, mlaa, taa, ssr (`apply ao --method M` is an alias of `apply M` for the
+dof, mlaa, taa, ssr, shade (`apply ao --method M` is an alias of `apply M` for the
 AO effects, the tasks that take a `--radius`). The CLI is
 the layer above the library and `data_gen`: `scenes` and `render` need the
 `render` extra (Mitsuba, imported only by those commands); the others do not.
