@@ -59,9 +59,20 @@ def test_the_task_is_registered_with_its_params_and_units():
         "pcf_radius": shadow["pcf_radius"],
     }
     assert set(task.fit_fields) == set(task.params.units())
-    defaults = {"light_scale": 1, "shadow_bias": 0.02, "shadow_softness": 0.002,
-                "pcf_radius": 1}  # fmt: skip
-    assert task.params().to_dict() == pytest.approx(defaults, rel=1e-7)
+    # The shadow fields are ShadowParams' (same defaults, units, intervals).
+    sp = S.ShadowParams()
+    assert task.params().to_dict() == {
+        "light_scale": 1.0,
+        "shadow_bias": float(sp.bias),
+        "shadow_softness": float(sp.softness),
+        "pcf_radius": float(sp.pcf_radius),
+    }
+    assert task.params.bounds() == {
+        "light_scale": (0.0, None),
+        "shadow_bias": S.ShadowParams.bounds()["bias"],
+        "shadow_softness": S.ShadowParams.bounds()["softness"],
+        "pcf_radius": S.ShadowParams.bounds()["pcf_radius"],
+    }
     assert task.config == ShadeTaskConfig() and task.config.shadows == "maps"
     assert task.config.shadow == S.ShadowConfig(max_radius=1)
     assert task.config.shade == S.ShadeConfig()

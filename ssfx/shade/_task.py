@@ -84,16 +84,17 @@ class ShadeTaskParams(Params):
     - `light_scale`: multiplies every local light's intensity and every
       directional light's irradiance (dimensionless, > 0; 1 shades the lights
       as rendered).
-    - `shadow_bias`: `ShadowParams.bias` (world units, >= 0, default 0.02):
-      the depth bias of the shadow-map test, against self-shadowing acne.
-    - `shadow_softness`: `ShadowParams.softness` (world units, > 0, default
-      0.002): the width of the depth comparison.
-    - `pcf_radius`: `ShadowParams.pcf_radius` (pixels: texels of the shadow
-      map, >= 0, default 1): the PCF kernel radius; values beyond
+    - `shadow_bias`: `ShadowParams.bias`, the depth bias of the shadow-map
+      test against self-shadowing acne (>= 0).
+    - `shadow_softness`: `ShadowParams.softness`, the width of the soft
+      depth test (> 0).
+    - `pcf_radius`: `ShadowParams.pcf_radius`, the PCF kernel radius in
+      texels of the shadow map (pixels, >= 0); values beyond
       `ShadeTaskConfig.max_radius + 1/2` act as that.
 
     The three shadow fields are declared as `ShadowParams` declares them
-    (default, unit, interval).
+    (default, unit, interval), and passed on to `shadow_visibility` as they
+    are.
     """
 
     light_scale: Float[Array, ""] = param(1.0, unit="dimensionless", gt=0)
