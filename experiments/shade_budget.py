@@ -34,7 +34,7 @@ import numpy as np
 from ssfx import frames, shade as S
 
 
-def budget(folder: str | Path, *, bias: float = 0.02, pcf_radius: float = 1.0) -> dict:
+def budget(folder: str | Path, *, bias: float = 1.5, pcf_radius: float = 1.0) -> dict:
     """The stage-by-stage errors of `folder` (see the module docstring)."""
     frame = frames.read_frame(folder)
     gb, cam = frame.gbuffer, frame.camera

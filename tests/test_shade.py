@@ -474,10 +474,10 @@ def test_shadow_gradients_wrt_params_match_central_differences():
         cam, gb, sm = _floor_and_blocker()
         gb, sm = to_float64((gb, sm))
         u = jnp.asarray(np.random.default_rng(2).standard_normal(gb.shape))
-        p0 = S.ShadowParams(bias=0.02, softness=0.01, pcf_radius=1.3)
+        p0 = S.ShadowParams(bias=1.0, softness=0.3, pcf_radius=1.3)
 
         def loss(p):
             return jnp.sum(u * S.shadow_visibility(gb, sm, p))
 
-        dirs = S.ShadowParams(bias=0.01, softness=0.003, pcf_radius=0.2)
+        dirs = S.ShadowParams(bias=0.2, softness=0.05, pcf_radius=0.2)
         _line_check(loss, p0, dirs, "ShadowParams")

@@ -107,7 +107,7 @@ def test_shadow_maps_find_the_shadows_and_their_error_is_reported(frame):
         by_light[rec["light"]].append(S.ShadowMap.from_record(rec))
     assert set(by_light) == set(frame["index"])
     covered = np.asarray(~gb.sky)
-    params = S.ShadowParams(bias=0.1, softness=0.002, pcf_radius=0.0)
+    params = S.ShadowParams(bias=1.5, pcf_radius=0.0)
     visibility = jax.jit(S.shadow_visibility)
     vis = {}
     for k, maps in by_light.items():
@@ -142,7 +142,7 @@ def test_the_shadowed_image_error_has_gradients_in_every_shadow_parameter(frame)
         }
         return jnp.mean((S.shade(gb, cam, lights, mats, visibility=v) - ref) ** 2)
 
-    g = jax.grad(loss)(S.ShadowParams(bias=0.05, softness=0.01, pcf_radius=0.5))
+    g = jax.grad(loss)(S.ShadowParams(bias=1.0, softness=0.3, pcf_radius=0.7))
     assert all(
         np.isfinite(float(x)) and float(x) != 0
         for x in (g.bias, g.softness, g.pcf_radius)

@@ -414,7 +414,7 @@ def shade_figure(path: Path) -> None:
     maps = collections.defaultdict(list)
     for rec in frame.shadow_maps():
         maps[rec["light"]].append(S.ShadowMap.from_record(rec))
-    params = S.ShadowParams(bias=0.1, softness=0.002, pcf_radius=0.0)
+    params = S.ShadowParams(bias=1.5, pcf_radius=0.0)
     mapped = {index[k]: S.shadow_visibility(gb, m, params) for k, m in maps.items()}
     shadowed = np.asarray(S.shade(gb, cam, lights, mats, visibility=mapped))
 

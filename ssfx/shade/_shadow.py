@@ -11,9 +11,15 @@ light's cube) or an orthographic one (directional lights).
 the stored depths around it, percentage-closer filtering (Reeves et al.
 1987): each texel `t` within the kernel passes with
 
-    lit(t) = sigmoid((d_t + bias - z_p) / softness),
+    lit(t) = sigmoid((d_t + b - z_p) / (softness * s)),
+    b = bias * s * (1 + min(tan theta, MAX_SLOPE)),
 
-(`ssfx.smooth_step`; the hard test as `softness -> 0`) and the texels are
+with `s` the world size of one texel at the point (`z_p 2 tan(fov_x / 2) / W`
+for a perspective map, `2 half_width / W` for an orthographic one) and
+`theta` the angle between the point's normal and the direction to the
+light: a *slope-scaled* bias in texels, the depth a surface can move within
+one texel, so one setting serves maps of any resolution and lights at any
+distance (`ssfx.smooth_step`; the hard test as `softness -> 0`). The texels are
 combined with bilinear weights of `(u, v)` (the hardware 2x2 PCF) on a
 square of `(2 K + 1)^2` offsets, offset `o` weighing
 `clip(pcf_radius + 1/2 - |o|_inf, 0, 1)` (`K = ShadowConfig.max_radius`), so
@@ -39,6 +45,10 @@ from .._params import Params, param
 from .._safe import safe_div, smooth_step
 
 PROJECTIONS = ("perspective", "orthographic")
+
+#: Largest `tan` of the angle between normal and light direction the slope
+#: term of the bias follows (beyond: grazing light, where a bias cannot help).
+MAX_SLOPE = 10.0
 
 
 class ShadowMap(eqx.Module):
@@ -87,16 +97,22 @@ class ShadowMap(eqx.Module):
 class ShadowParams(Params):
     """Continuous (fittable) values of `shadow_visibility`.
 
-    - `bias`: depth bias, world units (>= 0): a stored depth within `bias`
-      in front of the point still lets it be lit (against self-shadowing
-      "acne" of a map's finite resolution).
-    - `softness`: width of the depth comparison, world units (> 0).
+    - `bias`: depth bias, texels of the map (>= 0), slope-scaled (see the
+      module docstring): a stored depth within the bias in front of the
+      point still lets it be lit (against the self-shadowing "acne" of a
+      map's finite resolution).
+    - `softness`: width of the depth comparison, texels (> 0).
     - `pcf_radius`: kernel radius, texels of the map (>= 0; 0 is the 2x2
       bilinear comparison alone).
+
+    Defaults: `bias` 1.5 and `softness` 0.1 texels, `pcf_radius` 1 (the
+    usual 3x3 kernel). Against the ray-traced visibility of the `lights`
+    scene a bias of 1-1.5 texels is best at 128^2 and at 512^2 texels alike,
+    and a kernel only blurs what are hard shadows (docs/shading.md).
     """
 
-    bias: Float[Array, ""] = param(0.02, unit="world units", ge=0)
-    softness: Float[Array, ""] = param(0.002, unit="world units", gt=0)
+    bias: Float[Array, ""] = param(1.5, unit="pixels", ge=0)
+    softness: Float[Array, ""] = param(0.1, unit="pixels", gt=0)
     pcf_radius: Float[Array, ""] = param(1.0, unit="pixels", ge=0)
 
 
@@ -134,7 +150,27 @@ def _project(m: ShadowMap, p: tuple) -> tuple[Array, Array, Array, Array]:
     return u, v, q[2], inside
 
 
-def _pcf(m: ShadowMap, u, v, z, params: ShadowParams, config: ShadowConfig) -> Array:
+def _texel_and_direction(m: ShadowMap, p: tuple, z: Array):
+    """The world size of one texel at the point (depth `z`) and the unit
+    direction from the point to the light (`-axis` for an orthographic map)."""
+    w2l = m.world_to_light
+    rot = w2l[:3, :3]
+    wid = m.depth.shape[1]
+    if m.projection == "perspective":
+        # Behind the light (outside the map, masked) a texel of 1 keeps the
+        # comparison's width positive, and its gradient finite.
+        texel = jnp.where(z > 1e-6, z, 1.0) * (2.0 * jnp.tan(m.fov_x / 2.0) / wid)
+        origin = -(rot.T @ w2l[:3, 3])
+        d = tuple(origin[i] - p[i] for i in range(3))
+        inv = jax.lax.rsqrt(jnp.maximum(d[0] ** 2 + d[1] ** 2 + d[2] ** 2, 1e-30))
+        to_light = tuple(d[i] * inv for i in range(3))
+    else:
+        texel = jnp.full_like(z, 2.0 * m.half_width / wid)
+        to_light = tuple(-rot[2, i] for i in range(3))
+    return texel, to_light
+
+
+def _pcf(m: ShadowMap, u, v, z, offset, width, params, config: ShadowConfig) -> Array:
     hgt, wid = m.depth.shape
     depth = m.depth
     far = jnp.where(jnp.isfinite(depth), depth, 0.0)
@@ -156,7 +192,7 @@ def _pcf(m: ShadowMap, u, v, z, params: ShadowParams, config: ShadowConfig) -> A
                     cx = jnp.clip(x0 + ox + dx, 0, wid - 1).astype(jnp.int32)
                     cy = jnp.clip(y0 + oy + dy, 0, hgt - 1).astype(jnp.int32)
                     d = far[cy, cx]
-                    t = smooth_step(d + params.bias - z, params.softness)
+                    t = smooth_step(d + offset - z, width)
                     t = jnp.where(empty[cy, cx], 1.0, t)
                     lit = lit + wx * wy * t
             total = total + w_o * lit
@@ -198,9 +234,20 @@ def shadow_visibility(
     p = tuple(jnp.where(sky, 0.0, gbuffer.position[..., i]) for i in range(3))
     total = jnp.zeros(gbuffer.shape, gbuffer.position.dtype)
     count = jnp.zeros_like(total)
+    n = tuple(jnp.where(sky, 0.0, gbuffer.normal[..., i]) for i in range(3))
     for m in maps:
         u, v, z, inside = _project(m, p)
-        vis = _pcf(m, u, v, z, params, config)
+        texel, to_light = _texel_and_direction(m, p, z)
+        cos = jnp.clip(
+            n[0] * to_light[0] + n[1] * to_light[1] + n[2] * to_light[2], 0, 1
+        )
+        tan = safe_div(
+            jnp.sqrt(jnp.maximum(1.0 - cos * cos, 0.0)), jnp.maximum(cos, 0.0)
+        )
+        slope = 1.0 + jnp.minimum(tan, MAX_SLOPE)
+        offset = params.bias * texel * slope
+        width = params.softness * texel
+        vis = _pcf(m, u, v, z, offset, width, params, config)
         total = total + jnp.where(inside, vis, 0.0)
         count = count + inside
     return jnp.where(count > 0, safe_div(total, count), 1.0)
