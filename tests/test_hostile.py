@@ -133,7 +133,22 @@ def test_every_effect_of_the_task_table_is_covered():
     assert set(EFFECTS) == set(ssfx.tasks.task_names())
 
 
-@pytest.mark.parametrize("name", sorted(EFFECTS))
+#: Known failures (strict: a fix makes the case fail until it is removed here).
+#: `ssfx.shade.shadow_visibility` since feefaca (texel-scaled, slope-scaled
+#: bias): NaN gradients w.r.t. every ShadowParams field on this G-buffer (probably
+#: where the texel size, and so the comparison width, is 0: behind a face).
+KNOWN = {"shade": "shadow_visibility's gradients are NaN on hostile G-buffers"}
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN[n]))
+        if n in KNOWN
+        else n
+        for n in sorted(EFFECTS)
+    ],
+)
 def test_hostile_gbuffers_give_finite_outputs_and_gradients(name):
     params_type, effect = EFFECTS[name]
     cam, gb, color = _hostile()

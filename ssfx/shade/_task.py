@@ -85,9 +85,10 @@ class ShadeTaskParams(Params):
       directional light's irradiance (dimensionless, > 0; 1 shades the lights
       as rendered).
     - `shadow_bias`: `ShadowParams.bias`, the depth bias of the shadow-map
-      test against self-shadowing acne (>= 0).
+      test against self-shadowing acne (>= 0; texels of the map, pixels,
+      slope-scaled).
     - `shadow_softness`: `ShadowParams.softness`, the width of the soft
-      depth test (> 0).
+      depth test (> 0; texels of the map, pixels).
     - `pcf_radius`: `ShadowParams.pcf_radius`, the PCF kernel radius in
       texels of the shadow map (pixels, >= 0); values beyond
       `ShadeTaskConfig.max_radius + 1/2` act as that.
