@@ -134,10 +134,7 @@ def test_every_effect_of_the_task_table_is_covered():
 
 
 #: Known failures (strict: a fix makes the case fail until it is removed here).
-#: `ssfx.shade.shadow_visibility` since feefaca (texel-scaled, slope-scaled
-#: bias): NaN gradients w.r.t. every ShadowParams field on this G-buffer (probably
-#: where the texel size, and so the comparison width, is 0: behind a face).
-KNOWN = {"shade": "shadow_visibility's gradients are NaN on hostile G-buffers"}
+KNOWN: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(

@@ -42,7 +42,7 @@ from .._camera import _as_float
 from .._checks import check_choice, check_int, check_shape, check_type
 from .._gbuffer import GBuffer
 from .._params import Params, param
-from .._safe import safe_div, smooth_step
+from .._safe import safe_div, safe_sqrt, smooth_step
 
 PROJECTIONS = ("perspective", "orthographic")
 
@@ -230,7 +230,12 @@ def shadow_visibility(
     for i, m in enumerate(maps):
         check_type(f"maps[{i}]", m, ShadowMap)
     params = params.checked()
-    sky = gbuffer.sky
+    # Positions and normals that are not usable numbers (NaN, inf, beyond
+    # 1e15) are replaced before any arithmetic sees them; such a pixel is lit.
+    usable = jnp.all(
+        jnp.isfinite(gbuffer.position) & (jnp.abs(gbuffer.position) < 1e15), axis=-1
+    ) & jnp.all(jnp.isfinite(gbuffer.normal), axis=-1)
+    sky = gbuffer.sky | ~usable
     p = tuple(jnp.where(sky, 0.0, gbuffer.position[..., i]) for i in range(3))
     total = jnp.zeros(gbuffer.shape, gbuffer.position.dtype)
     count = jnp.zeros_like(total)
@@ -241,16 +246,16 @@ def shadow_visibility(
         cos = jnp.clip(
             n[0] * to_light[0] + n[1] * to_light[1] + n[2] * to_light[2], 0, 1
         )
-        tan = safe_div(
-            jnp.sqrt(jnp.maximum(1.0 - cos * cos, 0.0)), jnp.maximum(cos, 0.0)
-        )
+        # tan(theta), reaching MAX_SLOPE at grazing light (finite gradients
+        # at cos = 1 and cos = 0).
+        tan = safe_sqrt(1.0 - cos * cos) / jnp.maximum(cos, 1.0 / MAX_SLOPE)
         slope = 1.0 + jnp.minimum(tan, MAX_SLOPE)
         offset = params.bias * texel * slope
         width = params.softness * texel
         vis = _pcf(m, u, v, z, offset, width, params, config)
         total = total + jnp.where(inside, vis, 0.0)
         count = count + inside
-    return jnp.where(count > 0, safe_div(total, count), 1.0)
+    return jnp.where((count > 0) & ~sky, safe_div(total, count), 1.0)
 
 
 __all__ = [
