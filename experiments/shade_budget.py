@@ -24,7 +24,6 @@ Prints the table and writes `shade_budget.json` next to the frame's folder
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 from pathlib import Path
 
@@ -45,11 +44,9 @@ def budget(folder: str | Path, *, bias: float = 1.5, pcf_radius: float = 1.0) ->
     direct = frame.direct()
     beauty = frame.image("beauty")[..., :3]
     stderr = frame.image("beauty", layer=frames.STDERR_LAYER)[..., :3]
-    by_light = collections.defaultdict(list)
-    for rec in frame.shadow_maps():
-        by_light[rec["light"]].append(S.ShadowMap.from_record(rec))
     params = S.ShadowParams(bias=bias, pcf_radius=pcf_radius)
-    mapped = {index[k]: S.shadow_visibility(gb, m, params) for k, m in by_light.items()}
+    by_light = S.group_shadow_maps(frame.shadow_maps(), index)
+    mapped = {i: S.shadow_visibility(gb, m, params) for i, m in by_light.items()}
     traced = {i: jnp.asarray(direct[f"visible_{k}"]) for k, i in index.items()}
 
     def mse(x):
@@ -86,9 +83,7 @@ def main(argv=None) -> dict:
     parser.add_argument(
         "frame", type=Path, help="a frame folder with beauty and direct refs"
     )
-    parser.add_argument(
-        "--bias", type=float, default=0.02, help="shadow bias, world units"
-    )
+    parser.add_argument("--bias", type=float, default=1.5, help="shadow bias, texels")
     parser.add_argument(
         "--pcf-radius", type=float, default=1.0, help="PCF radius, texels"
     )

@@ -11,7 +11,6 @@ ray-traced visibility of each light.
 
 from __future__ import annotations
 
-import collections
 from pathlib import Path
 
 import jax
@@ -102,9 +101,7 @@ def test_shadow_maps_find_the_shadows_and_their_error_is_reported(frame):
     gb, cam, lights, mats = (
         frame[k] for k in ("gbuffer", "camera", "lights", "materials")
     )
-    by_light = collections.defaultdict(list)
-    for rec in frame["maps"]:
-        by_light[rec["light"]].append(S.ShadowMap.from_record(rec))
+    by_light = S.group_shadow_maps(frame["maps"])
     assert set(by_light) == set(frame["index"])
     covered = np.asarray(~gb.sky)
     params = S.ShadowParams(bias=1.5, pcf_radius=0.0)
@@ -130,9 +127,7 @@ def test_the_shadowed_image_error_has_gradients_in_every_shadow_parameter(frame)
     gb, cam, lights, mats = (
         frame[k] for k in ("gbuffer", "camera", "lights", "materials")
     )
-    by_light = collections.defaultdict(list)
-    for rec in frame["maps"]:
-        by_light[rec["light"]].append(S.ShadowMap.from_record(rec))
+    by_light = S.group_shadow_maps(frame["maps"])
     ref = frame["direct"][""]
 
     def loss(p):

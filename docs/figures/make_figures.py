@@ -397,8 +397,6 @@ def _reinhard(x):
 
 def shade_figure(path: Path) -> None:
     """ssfx.shade vs Mitsuba on the lights frame; light-list lengths."""
-    import collections
-
     from ssfx import shade as S
 
     frame = read_frame(REFERENCES / "lights" / "frame_0000")
@@ -411,11 +409,9 @@ def shade_figure(path: Path) -> None:
     ref = direct[""]
     traced = {i: jnp.asarray(direct[f"visible_{k}"]) for k, i in index.items()}
     exact = np.asarray(S.shade(gb, cam, lights, mats, visibility=traced))
-    maps = collections.defaultdict(list)
-    for rec in frame.shadow_maps():
-        maps[rec["light"]].append(S.ShadowMap.from_record(rec))
     params = S.ShadowParams(bias=1.5, pcf_radius=0.0)
-    mapped = {index[k]: S.shadow_visibility(gb, m, params) for k, m in maps.items()}
+    maps = S.group_shadow_maps(frame.shadow_maps(), index)
+    mapped = {i: S.shadow_visibility(gb, m, params) for i, m in maps.items()}
     shadowed = np.asarray(S.shade(gb, cam, lights, mats, visibility=mapped))
 
     # 256 bounded lights over the frame's surfaces, for the light lists.

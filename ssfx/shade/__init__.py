@@ -38,5 +38,6 @@ from ._shadow import (
     ShadowConfig as ShadowConfig,
     ShadowMap as ShadowMap,
     ShadowParams as ShadowParams,
+    group_shadow_maps as group_shadow_maps,
     shadow_visibility as shadow_visibility,
 )

@@ -30,7 +30,7 @@ the light (behind it, beyond its frustum) is lit.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import equinox as eqx
 import jax
@@ -92,6 +92,20 @@ class ShadowMap(eqx.Module):
             half_width=float(record.get("half_width", 1.0)),
             half_height=float(record.get("half_height", 1.0)),
         )
+
+
+def group_shadow_maps(
+    records: Sequence[Mapping], index: Mapping[int, int] | None = None
+) -> dict[int, list[ShadowMap]]:
+    """The shadow maps of `Frame.shadow_maps()` records, grouped by light:
+    `{emitter record position: [ShadowMap, ...]}` (a point light's six cube
+    faces in order), or keyed by light number with `index` (`light_index`),
+    the keys `shade`'s `visibility` takes."""
+    groups: dict[int, list[ShadowMap]] = {}
+    for rec in records:
+        key = int(rec["light"]) if index is None else index[int(rec["light"])]
+        groups.setdefault(key, []).append(ShadowMap.from_record(rec))
+    return groups
 
 
 class ShadowParams(Params):
@@ -263,5 +277,6 @@ __all__ = [
     "ShadowConfig",
     "ShadowMap",
     "ShadowParams",
+    "group_shadow_maps",
     "shadow_visibility",
 ]
