@@ -61,6 +61,7 @@ def test_data_gen_names_its_files_and_layers_through_ssfx_frames():
     assert ao.FALLOFFS is ssfx.ao.FALLOFFS
     assert ao.layer_names is frames.ao_layers
     files = {frames.GBUFFER, *(frames.reference_file(r) for r in data_gen.REFS)}
+    files.add(frames.SHADOW_MAPS)  # written with the direct reference
     assert files <= set(render.OUTPUT_FILES) and frames.META not in render.OUTPUT_FILES
     assert set(render.OUTPUT_FILES) - files == set(render.PREVIEWS)
     assert not hasattr(aa, "SUPERSAMPLED_LAYER") and not hasattr(render, "read_meta")
