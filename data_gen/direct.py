@@ -276,30 +276,25 @@ def _direct_vectorized(scene, sensor, lights) -> tuple[dict, tuple[int, int]]:
 def _direct_scalar(scene, sensor, lights) -> tuple[dict, tuple[int, int]]:
     import mitsuba as mi
 
+    from .gbuffer import pixel_centre_rays
+
     w, h = (int(v) for v in sensor.film().size())
     out = {
         k: (np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32))
         for k, _, _ in lights
     }
     ctx = mi.BSDFContext()
-    aperture = mi.Point2f(0.5, 0.5)
-    for i in range(h):
-        for j in range(w):
-            # Same float32 arithmetic as the vectorised route: (j + 0.5) / w.
-            pos = mi.Point2f(
-                float(np.float32(j + 0.5) / np.float32(w)),
-                float(np.float32(i + 0.5) / np.float32(h)),
-            )
-            ray, _ = sensor.sample_ray(0.0, 0.5, pos, aperture)
-            si = scene.ray_intersect(ray)
-            if not si.is_valid():  # scalar masks do not protect calls
-                continue
-            bsdf = si.bsdf(ray)
-            for k, emitter, _ in lights:
-                ds, weight = emitter.sample_direction(si, aperture)
-                value = bsdf.eval(ctx, si, si.to_local(ds.d)) * weight
-                out[k][0][i, j] = np.asarray(value, np.float32).reshape(-1)[:3]
-                out[k][1][i, j] = 0.0 if scene.ray_test(si.spawn_ray_to(ds.p)) else 1.0
+    sample = mi.Point2f(0.5, 0.5)  # delta lights ignore it
+    for i, j, ray in pixel_centre_rays(sensor, h, w):
+        si = scene.ray_intersect(ray)
+        if not si.is_valid():  # scalar masks do not protect calls
+            continue
+        bsdf = si.bsdf(ray)
+        for k, emitter, _ in lights:
+            ds, weight = emitter.sample_direction(si, sample)
+            value = bsdf.eval(ctx, si, si.to_local(ds.d)) * weight
+            out[k][0][i, j] = np.asarray(value, np.float32).reshape(-1)[:3]
+            out[k][1][i, j] = 0.0 if scene.ray_test(si.spawn_ray_to(ds.p)) else 1.0
     return out, (w, h)
 
 

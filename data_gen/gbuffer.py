@@ -357,9 +357,24 @@ def _trace_vectorized(scene, sensor, table: MaterialTable) -> dict:
     return result
 
 
-def _trace_scalar(scene, sensor, table: MaterialTable) -> dict:
+def pixel_centre_rays(sensor, h: int, w: int):
+    """`(row, column, ray)` of every pixel centre of `sensor`, one at a time
+    (the scalar variants' route; the same float32 arithmetic as the
+    vectorised one: `(j + 0.5) / w`)."""
     import mitsuba as mi
 
+    aperture = mi.Point2f(0.5, 0.5)
+    for i in range(h):
+        for j in range(w):
+            pos = mi.Point2f(
+                float(np.float32(j + 0.5) / np.float32(w)),
+                float(np.float32(i + 0.5) / np.float32(h)),
+            )
+            ray, _ = sensor.sample_ray(0.0, 0.5, pos, aperture)
+            yield i, j, ray
+
+
+def _trace_scalar(scene, sensor, table: MaterialTable) -> dict:
     w, h = _film_size(sensor)
     res = {
         "valid": np.zeros((h, w), bool),
@@ -376,35 +391,27 @@ def _trace_scalar(scene, sensor, table: MaterialTable) -> dict:
     }
     shape_of = {int(s.ptr): k + 1 for k, s in enumerate(table.shapes)}
     material_of = {int(m.bsdf.ptr): m for m in table.materials}
-    aperture = mi.Point2f(0.5, 0.5)
-    for i in range(h):
-        for j in range(w):
-            # Same float32 arithmetic as the vectorised route: (j + 0.5) / w.
-            pos = mi.Point2f(
-                float(np.float32(j + 0.5) / np.float32(w)),
-                float(np.float32(i + 0.5) / np.float32(h)),
-            )
-            ray, _ = sensor.sample_ray(0.0, 0.5, pos, aperture)
-            res["ray_d"][i, j] = ray.d
-            si = scene.ray_intersect(ray)
-            # On scalar, masks do not protect calls (si.bsdf() on a miss
-            # segfaults): guard with Python control flow.
-            if not si.is_valid():
-                continue
-            res["valid"][i, j] = True
-            res["p"][i, j] = si.p
-            res["t"][i, j] = si.t
-            res["n_sh"][i, j] = si.sh_frame.n
-            res["n_geo"][i, j] = si.n
-            res["uv"][i, j] = si.uv
-            res["shape_index"][i, j] = shape_of.get(int(si.shape.ptr), 0)
-            m = material_of.get(int(si.bsdf().ptr))
-            if m is None:
-                continue
-            res["material_id"][i, j] = m.id
-            res["roughness"][i, j] = float(_eval_roughness(m, si))
-            if m.has_diffuse:
-                res["albedo"][i, j] = np.asarray(m.bsdf.eval_diffuse_reflectance(si))
+    for i, j, ray in pixel_centre_rays(sensor, h, w):
+        res["ray_d"][i, j] = ray.d
+        si = scene.ray_intersect(ray)
+        # On scalar, masks do not protect calls (si.bsdf() on a miss
+        # segfaults): guard with Python control flow.
+        if not si.is_valid():
+            continue
+        res["valid"][i, j] = True
+        res["p"][i, j] = si.p
+        res["t"][i, j] = si.t
+        res["n_sh"][i, j] = si.sh_frame.n
+        res["n_geo"][i, j] = si.n
+        res["uv"][i, j] = si.uv
+        res["shape_index"][i, j] = shape_of.get(int(si.shape.ptr), 0)
+        m = material_of.get(int(si.bsdf().ptr))
+        if m is None:
+            continue
+        res["material_id"][i, j] = m.id
+        res["roughness"][i, j] = float(_eval_roughness(m, si))
+        if m.has_diffuse:
+            res["albedo"][i, j] = np.asarray(m.bsdf.eval_diffuse_reflectance(si))
     return res
 
 

@@ -221,26 +221,12 @@ def rough_transmittance(
     return _tabulate(alpha, jnp.asarray(eta, dtype))
 
 
-def lerp_table(table: Array, mu: Array) -> Array:
-    """`table` (on `linspace(0, 1, len)`, the last axis) at `mu` in [0, 1],
-    linearly interpolated (Mitsuba's `lerp_gather`). `table` is `(n, res)`
-    with `index` choosing the row: pass `table[index]` broadcast already."""
-    res = table.shape[-1]
-    x = jnp.clip(mu, 0.0, 1.0) * (res - 1)
-    i0 = jnp.clip(jnp.floor(x), 0, res - 2).astype(jnp.int32)
-    t = x - i0
-    lo = jnp.take_along_axis(table, i0[..., None], axis=-1)[..., 0]
-    hi = jnp.take_along_axis(table, i0[..., None] + 1, axis=-1)[..., 0]
-    return lo + t * (hi - lo)
-
-
 __all__ = [
     "MIN_ALPHA",
     "TRANSMITTANCE_RES",
     "fresnel_conductor",
     "fresnel_dielectric",
     "ggx_d",
-    "lerp_table",
     "rough_transmittance",
     "smith_g1",
 ]

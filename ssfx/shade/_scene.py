@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._checks import check_shape, check_value
+from .._checks import check_shape, check_value, is_concrete
 from ._brdf import TRANSMITTANCE_RES, rough_transmittance
 
 #: `cutoff_angle` and `beam_width` of a point light: a spot light whose cone
@@ -84,8 +84,6 @@ class Lights(eqx.Module):
         check_shape("sun_direction", self.sun_direction, (m, 3), "(suns, 3)")
         check_shape("sun_irradiance", self.sun_irradiance, (m, 3), "(suns, 3)")
         check_shape("environment", self.environment, (3,))
-        from .._checks import is_concrete
-
         if is_concrete(self.cutoff_angle) and is_concrete(self.beam_width):
             cut, beam = np.asarray(self.cutoff_angle), np.asarray(self.beam_width)
             ok = (beam > 0) & (beam <= cut) & (cut <= np.pi + 1e-6)
@@ -117,8 +115,6 @@ class Lights(eqx.Module):
     @property
     def bounded(self) -> bool:
         """Every local light has a finite radius (so culling can run)."""
-        from .._checks import is_concrete
-
         if not is_concrete(self.radius):
             return True  # traced: checked where the lights were built
         return bool(np.all(np.isfinite(np.asarray(self.radius))))
@@ -332,6 +328,8 @@ class Materials(eqx.Module):
         trans = np.ones((n, TRANSMITTANCE_RES))
         fdr = np.zeros(n)
         models, nonlinear = [], []
+        # The interface is tabulated in float64 for a float64 table, else float32.
+        table_dtype = jnp.float64 if dtype == jnp.float64 else jnp.float32
         for i, r in enumerate(rows):
             model = r.get("model", "none")
             if model not in MODELS:
@@ -353,12 +351,8 @@ class Materials(eqx.Module):
             elif model == "roughplastic":
                 ior[i] = float(r.get("eta", 1.49 / 1.000277))
                 t, f = rough_transmittance(
-                    jnp.asarray(
-                        r["alpha"], jnp.float64 if dtype == jnp.float64 else jnp.float32
-                    ),
-                    jnp.asarray(
-                        ior[i], jnp.float64 if dtype == jnp.float64 else jnp.float32
-                    ),
+                    jnp.asarray(r["alpha"], table_dtype),
+                    jnp.asarray(ior[i], table_dtype),
                 )
                 trans[i], fdr[i] = np.asarray(t), float(f)
         return cls(

@@ -220,7 +220,7 @@ def _lerp_rows(table: Array, row: Array, mu: Array) -> Array:
     return lo + t * (hi - lo)
 
 
-def _reflect(s: _Surface, wl: tuple, irradiance: tuple, mask=None) -> tuple:
+def _reflect(s: _Surface, wl: tuple, irradiance: tuple) -> tuple:
     """`f(v, wl) cos(n, wl) * irradiance` per channel at every pixel of `s`
     (each of `l`, `irradiance` broadcasts against the image)."""
     cos_l = dot(s.n, wl)
@@ -229,8 +229,6 @@ def _reflect(s: _Surface, wl: tuple, irradiance: tuple, mask=None) -> tuple:
     cos_vh = dot(s.v, h)
     cos_lh = dot(wl, h)
     ok = s.lit & (s.cos_v > 0) & (cos_l > 0)
-    if mask is not None:
-        ok = ok & mask
     lobe = None
     if s.plastic is not None or s.conductor is not None:
         d = ggx_d(cos_h, s.alpha)
