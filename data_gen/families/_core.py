@@ -39,14 +39,20 @@ class PlacementError(RuntimeError):
     """No draw of a family scene passed the placement check."""
 
 
-def family_rng(family: str, seed: int, attempt: int) -> np.random.Generator:
+def family_rng(
+    family: str, seed: int, attempt: int, tag: str | None = None
+) -> np.random.Generator:
     """The generator of draw `attempt` of scene `seed` of `family`.
 
     PCG64 seeded with 128 bits of `sha256("ssfx.families:v:family:seed:
     attempt")`: independent streams for neighbouring seeds and attempts,
-    the same on every machine.
+    the same on every machine. A `tag` (`"lit"`: the lights of a lit
+    variant) appends `":tag"`, a stream of its own; without it the stream
+    is the draw's.
     """
     text = f"ssfx.families:{FAMILIES_VERSION}:{family}:{int(seed)}:{int(attempt)}"
+    if tag is not None:
+        text += f":{tag}"
     entropy = int.from_bytes(hashlib.sha256(text.encode()).digest()[:16], "little")
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
 
@@ -212,9 +218,10 @@ class Family:
     def scene_name(self, seed: int) -> str:
         return f"{self.name}-{check_seed(seed):05d}"
 
-    def scene(self, seed: int) -> FamilyScene:
-        """Scene `seed` of this family (its draws resolve on first use)."""
-        return FamilyScene(self, seed)
+    def scene(self, seed: int, *, lit: bool = False) -> FamilyScene:
+        """Scene `seed` of this family (its draws resolve on first use);
+        `lit`: its lit variant (`_lit`)."""
+        return FamilyScene(self, seed, lit=lit)
 
 
 def check_seed(seed) -> int:
@@ -238,6 +245,7 @@ class Resolved:
 
 
 _CACHE: OrderedDict[tuple, Resolved] = OrderedDict()
+_LIT_CACHE: OrderedDict[tuple, object] = OrderedDict()  # lit variants' lights
 _CACHE_SIZE = 64
 
 
@@ -391,15 +399,36 @@ class FamilyScene(SceneSource):
     repeats of a still one, say which frame's numbers they carry). The info
     holds no timings, so that it is the same in every run (the check's cost
     is on `resolved().check_s`).
+
+    `lit=True` is the scene's lit variant, `f"{family}-{seed:05d}-lit"`: the
+    same accepted draw with its emitters replaced by point and spot lights
+    and a constant environment, and its BSDFs mapped to what `ssfx.shade`
+    shades (`_lit`); its `info` adds `"lighting": "lit"` and `"lit"` (the
+    lights drawn, the emitters removed, the material mapping).
     """
 
-    def __init__(self, family: Family, seed: int, *, attempt: int | None = None):
+    def __init__(
+        self,
+        family: Family,
+        seed: int,
+        *,
+        attempt: int | None = None,
+        lit: bool = False,
+    ):
+        if not isinstance(lit, bool):
+            raise ValueError(f"`lit` must be True or False, got {lit!r}")
         self.spec = family
         self.family = family.name
         self.seed = check_seed(seed)
         self.attempt = attempt
+        self.lit = lit
         self.name = family.scene_name(self.seed)
         self.description = f"{family.name} family, seed {self.seed}: {family.summary}"
+        if lit:
+            self.name += "-lit"
+            self.description += (
+                " (lit variant: point and spot lights, a constant environment)"
+            )
         self.default_frames = family.default_frames
         self.film_size = None
 
@@ -408,6 +437,21 @@ class FamilyScene(SceneSource):
 
     def resolved(self) -> Resolved:
         return resolve(self.spec, self.seed, self.attempt)
+
+    def lit_lights(self):
+        """The lights of the lit variant (`_lit.LitLights`; cached)."""
+        from . import _lit
+
+        r = self.resolved()
+        key = (self.family, self.seed, r.attempt)
+        if key not in _LIT_CACHE:
+            _LIT_CACHE[key] = _lit.draw_lights(
+                self.family, self.seed, r.attempt, r.draw.description, r.draw.camera
+            )
+            while len(_LIT_CACHE) > _CACHE_SIZE:
+                _LIT_CACHE.popitem(last=False)
+        _LIT_CACHE.move_to_end(key)
+        return _LIT_CACHE[key]
 
     def placement_info(self, index: int) -> dict:
         r = self.resolved()
@@ -448,15 +492,32 @@ class FamilyScene(SceneSource):
             info["moving_objects"] = r.draw.moving_objects(index)
         if r.draw.hidden:
             info["hidden_objects"] = list(r.draw.hidden)
-        return Frame(
-            scene=self.name,
-            index=index,
-            source_hash=content_hash(
+        if self.lit:
+            from ._lit import LIT_VERSION, lit_description
+
+            lights = self.lit_lights()
+            desc, facts = lit_description(desc, lights)
+            info["lighting"] = "lit"
+            info["lit"] = {**lights.info, **facts}
+            source_hash = content_hash(
+                "family",
+                self.family,
+                FAMILIES_VERSION,
+                "lit",
+                LIT_VERSION,
+                _mesh.canonical_description(desc),
+            )
+        else:
+            source_hash = content_hash(
                 "family",
                 self.family,
                 FAMILIES_VERSION,
                 _mesh.canonical_description(desc),
-            ),
+            )
+        return Frame(
+            scene=self.name,
+            index=index,
+            source_hash=source_hash,
             camera=r.draw.camera.at(index),
             jitter_px=frame_jitter(index),
             references={"beauty": {}, **r.draw.references},
