@@ -183,7 +183,8 @@ def bsdf_shading(bsdf) -> dict:
     - `{"model": "roughplastic", "distribution", "alpha", "eta" (int_ior /
       ext_ior), "specular_reflectance": [r, g, b], "nonlinear": bool}` (the
       diffuse reflectance is the G-buffer's albedo);
-    - `{"model": "conductor"}` (smooth, a delta lobe);
+    - `{"model": "conductor", "eta", "k", "specular_reflectance"}` (smooth, a
+      delta lobe: no direct light from delta lights, but a mirror reflection);
     - `{"model": "unsupported", "bsdf": class name}` for anything else.
 
     A `twosided` wrapper is unwrapped and adds `"twosided": true`. Values are
@@ -208,7 +209,7 @@ def bsdf_shading(bsdf) -> dict:
             shading["alpha"] = float(
                 np.sqrt(_attr1(inner, "alpha_u") * _attr1(inner, "alpha_v"))
             )
-    if model == "roughconductor":
+    if model in ("roughconductor", "conductor"):
         shading["eta"] = _attr3(inner, "eta", 0.0)
         shading["k"] = _attr3(inner, "k", 1.0)
         shading["specular_reflectance"] = _attr3(inner, "specular_reflectance", 1.0)

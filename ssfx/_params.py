@@ -142,6 +142,21 @@ def param(
     return eqx.field(converter=as_param, default=default, metadata={_SPEC_KEY: spec})
 
 
+def param_like(params: type, name: str) -> Any:
+    """Declare a field exactly as `params` (a `Params` subclass) declares its
+    field `name`: same default, unit and interval. A task that passes a value
+    on to an effect unchanged declares it with this, so the name keeps one
+    meaning (`ShadeTaskParams.shadow_bias` is `ShadowParams.bias`)."""
+    spec = params.specs()[name]
+    default = next(f.default for f in dataclasses.fields(params) if f.name == name)
+    bounds = {}
+    if spec.lo is not None:
+        bounds["ge" if spec.lo_closed else "gt"] = spec.lo
+    if spec.hi is not None:
+        bounds["le" if spec.hi_closed else "lt"] = spec.hi
+    return param(default, unit=spec.unit, **bounds)
+
+
 class Params(eqx.Module):
     """Base class of every effect's continuous parameters (see the module doc).
 
@@ -268,4 +283,4 @@ def declared_bounds(params) -> dict[str, tuple[float | None, float | None]]:
     return {}
 
 
-__all__ = ["UNITS", "Params", "Spec", "Unit", "declared_bounds", "param"]
+__all__ = ["UNITS", "Params", "Spec", "Unit", "declared_bounds", "param", "param_like"]

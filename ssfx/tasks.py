@@ -12,10 +12,13 @@ from ._task import Sample as Sample, Task as Task
 from .aa._task import TASKS as _AA
 from .ao._task import TASKS as _AO
 from .dof._task import TASKS as _DOF
+from .frame._task import TASKS as _FRAME
 from .shade._task import TASKS as _SHADE
 from .ssr._task import TASKS as _SSR
 
-TASKS: dict[str, Task] = {t.name: t for t in (*_AO, *_DOF, *_AA, *_SSR, *_SHADE)}
+TASKS: dict[str, Task] = {
+    t.name: t for t in (*_AO, *_DOF, *_AA, *_SSR, *_SHADE, *_FRAME)
+}
 """Task name -> `Task`, in the order the commands list them."""
 
 

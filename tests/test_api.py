@@ -23,7 +23,7 @@ import ssfx
 from ssfx import _params, tasks
 
 ROOT = Path(__file__).resolve().parents[1]
-EFFECT_PACKAGES = ("ao", "ssr", "dof", "aa", "shade")
+EFFECT_PACKAGES = ("ao", "ssr", "dof", "aa", "shade", "frame")
 
 
 def _public():
@@ -119,7 +119,8 @@ def test_the_stateful_effect_keeps_the_optax_shape():
 
 def test_every_task_has_declared_params_and_a_documented_config():
     assert tasks.task_names() == (
-        "ssao", "hbao", "gtao", "sao", "dof", "mlaa", "taa", "ssr", "shade"
+        "ssao", "hbao", "gtao", "sao", "dof", "mlaa", "taa", "ssr", "shade",
+        "composite",
     )  # fmt: skip
     for task in tasks.TASKS.values():
         assert issubclass(task.params, _params.Params), task.name

@@ -35,6 +35,7 @@ CASES = {
     "taa": ("aa_camera_path/frame_0007", [], ""),
     "ssr": ("ssr_mirror/frame_0000", [], ""),
     "shade": ("lights/frame_0000", [], ""),
+    "composite": ("lit/clutter-00001-lit/frame_0000", [], ""),
 }
 
 

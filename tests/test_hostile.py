@@ -24,7 +24,8 @@ import pytest
 
 import ssfx
 from ssfx import aa, ao, dof, ssr
-from ssfx.shade._task import ShadeTaskParams
+from ssfx.frame import FrameParams
+from ssfx.shade import ShadeTaskParams
 
 from ._ao_scenes import with_view_z
 from .helpers import tilted_camera
@@ -83,6 +84,7 @@ EFFECTS = {
                      aa.TAAFrame.from_gbuffer(x, g, c, None),
                      aa.TAAFrame.from_gbuffer(x, g, c, c)), p)[0]),
     "shade": (ShadeTaskParams, lambda g, c, x, p: _shade_task(g, c, p)),
+    "composite": (FrameParams, lambda g, c, x, p: _frame_task(g, c, p)),
 }  # fmt: skip
 
 
@@ -127,6 +129,35 @@ def _shade_task(gbuffer, camera, params):
         emitters=(0, 1, 2),
     )
     return shade_run(params, inputs, ShadeTaskConfig(max_radius=1), None)[0]
+
+
+def _frame_task(gbuffer, camera, params):
+    """The composed frame: a point light with a shadow map, a sun, a
+    constant environment; rough copper and rough plastic, GTAO and SSR."""
+    from ssfx import frame as F, shade as S
+
+    lights = S.Lights.create(
+        points=[{"position": (0.5, 1.0, -1.0), "intensity": 3.0}],
+        suns=[{"direction": (0.3, -1.0, 0.2), "irradiance": 1.0}],
+        environment=0.4,
+    )
+    records = [
+        {"id": 1, "shading": {"model": "roughconductor", "alpha": 0.3,
+                              "eta": [0.2, 0.9, 1.1], "k": [3.9, 2.5, 2.1]}},
+        {"id": 2, "shading": {"model": "roughplastic", "alpha": 0.2, "eta": 1.5}},
+    ]  # fmt: skip
+    with jax.ensure_compile_time_eval():  # the tables are tabulated, not traced
+        materials = S.Materials.from_records(records)
+    mid = 1 + (jnp.arange(W)[None, :] + jnp.arange(H)[:, None]) % 2
+    gbuffer = eqx.tree_at(lambda g: g.material_id, gbuffer, mid.astype(jnp.int32))
+    depth = jnp.full((8, 8), 3.0).at[2, 3].set(jnp.inf)
+    maps = ((S.ShadowMap(depth=depth, world_to_light=jnp.eye(4)),), None)
+    weight = F.reflection_weight(gbuffer, camera, F.Reflectance.from_records(records))
+    inputs = F.FrameInputs(gbuffer=gbuffer, camera=camera, lights=lights,
+                           materials=materials, shadow_maps=maps,
+                           reflection_weight=weight)  # fmt: skip
+    config = F.FrameConfig(gtao_slices=2, gtao_steps=2, ssr_steps=6)
+    return F.compose(inputs, params, config=config).image
 
 
 def test_every_effect_of_the_task_table_is_covered():

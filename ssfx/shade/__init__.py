@@ -5,7 +5,11 @@ direct light of point, spot and directional lights (and a constant
 environment term) reflected toward the camera, with Mitsuba's `diffuse`,
 `roughconductor` and `roughplastic` BRDFs (GGX) from a material-id table;
 brute force or with tiled or clustered light culling (`ShadeConfig`).
-`shadow_visibility` filters a shadow map (PCF) into a light's shadow term.
+`shadow_visibility` filters a shadow map (PCF) into a light's shadow term;
+`shadow_terms` does it for every light of a frame. `specular_albedo` is a
+GGX lobe's directional albedo (the reflections of `ssfx.frame`).
+`shade_inputs` reads a frame folder's lights, materials and shadow maps
+(the `shade` task's inputs).
 """
 
 from ._brdf import (
@@ -15,6 +19,7 @@ from ._brdf import (
     ggx_d as ggx_d,
     rough_transmittance as rough_transmittance,
     smith_g1 as smith_g1,
+    specular_albedo as specular_albedo,
 )
 from ._scene import (
     EMITTER_TYPES as EMITTER_TYPES,
@@ -39,5 +44,13 @@ from ._shadow import (
     ShadowMap as ShadowMap,
     ShadowParams as ShadowParams,
     group_shadow_maps as group_shadow_maps,
+    shadow_terms as shadow_terms,
     shadow_visibility as shadow_visibility,
+)
+from ._task import (
+    DELTA_TYPES as DELTA_TYPES,
+    ShadeInputs as ShadeInputs,
+    ShadeTaskConfig as ShadeTaskConfig,
+    ShadeTaskParams as ShadeTaskParams,
+    shade_inputs as shade_inputs,
 )

@@ -33,7 +33,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._safe import safe_div, safe_sqrt
-from .._screen import Vec3, dot
+from .._screen import Vec3, dot, unit
 
 #: Entries of a roughplastic material's transmittance table, on `mu =
 #: linspace(0, 1, TRANSMITTANCE_RES)` (Mitsuba's `MI_ROUGH_TRANSMITTANCE_RES`).
@@ -193,6 +193,70 @@ def _interface_integrals(
     return jnp.sum(jnp.where(ok, g1 * weight, 0.0) * w, axis=-1)
 
 
+@functools.cache
+def _polar_rule(radial: int, angular: int) -> tuple[np.ndarray, ...]:
+    """Nodes `(t1, t2)` and weights of the unit disk (area measure / pi):
+    Gauss-Legendre in the radius, the midpoint rule in the angle (exact for
+    trigonometric polynomials: the integrand is periodic there)."""
+    x, w = np.polynomial.legendre.leggauss(radial)
+    r, wr = 0.5 * (x + 1.0), 0.5 * w
+    phi = (np.arange(angular) + 0.5) * (2.0 * np.pi / angular)
+    rr, pp = np.meshgrid(r, phi, indexing="ij")
+    weight = (2.0 / angular) * wr[:, None] * rr * np.ones_like(pp)
+    return (rr * np.cos(pp)).ravel(), (rr * np.sin(pp)).ravel(), weight.ravel()
+
+
+#: Nodes of `specular_albedo`'s rule (radius x angle): within 0.15% of
+#: Mitsuba's `roughconductor` (the mean of its sampling weights) at
+#: `(mu, alpha)` = (0.9, 0.1), (0.5, 0.3), (0.2, 0.6); 12 x 24 nodes were
+#: 1.1% off at the first (the low-alpha lobe's masking edge is narrow).
+ALBEDO_NODES = (24, 24)
+
+
+def specular_albedo(mu: ArrayLike, alpha: ArrayLike, fresnel) -> Array:
+    """Directional albedo of a GGX specular lobe: the fraction of a uniform
+    environment it reflects toward a viewer at incidence cosine `mu`.
+
+    `E(mu) = int F(v.m) D G / (4 cos_v cos_l) cos_l dl = E_m[F(v.m) G1(l)]`
+    over the visible normals `m` of the view (Heitz 2018; Smith, separable),
+    `l = reflect(v, m)`. The expectation is a quadrature over the disk that
+    Heitz's sampler maps onto the visible normals (`ALBEDO_NODES`, polar:
+    the map is smooth there). `fresnel` maps the cosine `v.m` to the Fresnel
+    reflectance (a conductor's channel, a dielectric's
+    `fresnel_dielectric(., eta)`); it may add a trailing channel axis (RGB:
+    the geometry is then shared by the channels). `mu` and `alpha` broadcast
+    against each other; the result has their shape (and the channel axis),
+    0 where `mu <= 0`. The split-sum
+    approximation of image-based lighting multiplies it by the
+    lobe-normalised incoming radiance.
+    """
+    dtype = jnp.result_type(mu, alpha, jnp.float32)
+    mu = jnp.clip(jnp.asarray(mu, dtype), 0.0, 1.0)
+    alpha = jnp.maximum(jnp.asarray(alpha, dtype), MIN_ALPHA)
+    shape = jnp.broadcast_shapes(mu.shape, alpha.shape)
+    t1, t2, w = (jnp.asarray(a, dtype) for a in _polar_rule(*ALBEDO_NODES))
+    c = jnp.broadcast_to(jnp.maximum(mu, 1e-6), shape)[..., None]
+    a = jnp.broadcast_to(alpha, shape)[..., None]
+    s = safe_sqrt(1.0 - c * c)
+    # The stretched view (phi = 0) and Heitz's frame around it: T1 = y.
+    vx, vz = a * s, c
+    norm = jnp.sqrt(vx * vx + vz * vz)
+    hx, hz = vx / norm, vz / norm
+    blend = 0.5 * (1.0 + hz)
+    t2 = (1.0 - blend) * safe_sqrt(1.0 - t1 * t1) + blend * t2
+    tz = safe_sqrt(1.0 - t1 * t1 - t2 * t2)
+    nx, ny, nz = tz * hx - t2 * hz, t1, t2 * hx + tz * hz
+    m = unit((a * nx, a * ny, jnp.maximum(nz, 0.0)), (0.0, 0.0, 1.0))
+    cos_vm = jnp.clip(s * m[0] + c * m[2], 0.0, 1.0)
+    lz = 2.0 * cos_vm * m[2] - c
+    g1 = jnp.where(lz > 0, smith_g1(lz, cos_vm, a), 0.0) * w
+    f = fresnel(cos_vm)
+    if f.ndim > g1.ndim:  # a channel axis
+        out = jnp.sum(f * g1[..., None], axis=-2)
+        return jnp.where(jnp.broadcast_to(mu, shape)[..., None] > 0, out, 0.0)
+    return jnp.where(jnp.broadcast_to(mu, shape) > 0, jnp.sum(f * g1, axis=-1), 0.0)
+
+
 @jax.jit
 def _tabulate(alpha: Array, eta: Array) -> tuple[Array, Array]:
     mu = jnp.maximum(jnp.linspace(0.0, 1.0, TRANSMITTANCE_RES, dtype=alpha.dtype), 1e-6)
@@ -222,6 +286,7 @@ def rough_transmittance(
 
 
 __all__ = [
+    "ALBEDO_NODES",
     "MIN_ALPHA",
     "TRANSMITTANCE_RES",
     "fresnel_conductor",
@@ -229,4 +294,5 @@ __all__ = [
     "ggx_d",
     "rough_transmittance",
     "smith_g1",
+    "specular_albedo",
 ]

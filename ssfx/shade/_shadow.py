@@ -30,6 +30,7 @@ the light (behind it, beyond its frustum) is lit.
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
@@ -272,6 +273,65 @@ def shadow_visibility(
     return jnp.where((count > 0) & ~sky, safe_div(total, count), 1.0)
 
 
+#: Depth of the blocker `shadow_terms` puts in front of every texel (finite:
+#: a non-finite depth is an empty texel).
+_BLOCKER = -1e30
+
+
+def shadow_terms(
+    gbuffer: GBuffer,
+    maps: Sequence,
+    params: ShadowParams,
+    *,
+    config: ShadowConfig = ShadowConfig(),  # noqa: B008 (immutable, static)
+) -> dict[int, Array]:
+    """`{light number: shadow term}` of every light with shadow maps.
+
+    `maps[i]` is light `i`'s tuple of `ShadowMap`s (six cube faces for a
+    point light, one for a spot or directional light) or `None` (no shadow
+    term: the light is unshadowed, and not in the result).
+
+    The terms of `shadow_visibility(gbuffer, maps[i], params, config=config)`
+    for every light `i`, with every face of one kind (projection and size)
+    in one `vmap`: one traced PCF kernel per kind for all lights, not one per
+    face (a cube map has six, and the compile time grows with each traced
+    kernel). A light of several faces is lit by the mean of the faces whose
+    frustum holds the point, 1 where none does (`shadow_visibility`'s rule):
+    each face's frustum is found with the same call on a copy of the face
+    whose every texel is a blocker in front of every point (0 inside the
+    frustum, 1 outside; no gradient), in the same `vmap`.
+    """
+    groups: dict[tuple, list] = collections.defaultdict(list)
+    for i, faces in enumerate(maps):
+        for m in faces or ():
+            groups[(m.projection, m.depth.shape)].append((i, m))
+    frozen = jax.lax.stop_gradient(params)
+
+    def one(m, p):
+        return shadow_visibility(gbuffer, m, p, config=config)
+
+    total: dict[int, Array] = {}
+    count: dict[int, Array] = {}
+    for faces in groups.values():
+        f = len(faces)
+        real = [m for _, m in faces]
+        blocked = [eqx.tree_at(lambda m: m.depth, m, jnp.full_like(m.depth, _BLOCKER))
+                   for m in real]  # fmt: skip
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *real, *blocked)
+        per = jax.tree.map(lambda *xs: jnp.stack(xs), *[params] * f, *[frozen] * f)
+        vis = jax.vmap(one)(stacked, per)
+        for k, (i, _) in enumerate(faces):
+            inside = vis[f + k] < 0.5
+            t = jnp.where(inside, vis[k], 0.0)
+            c = inside.astype(vis.dtype)
+            total[i] = t if i not in total else total[i] + t
+            count[i] = c if i not in count else count[i] + c
+    return {
+        i: jnp.where(count[i] > 0, safe_div(total[i], count[i]), 1.0)
+        for i in sorted(total)
+    }
+
+
 __all__ = [
     "PROJECTIONS",
     "ShadowConfig",
@@ -279,4 +339,5 @@ __all__ = [
     "ShadowParams",
     "group_shadow_maps",
     "shadow_visibility",
+    "shadow_terms",
 ]

@@ -31,11 +31,9 @@ fit of frames that differ fails naming it (frames of one scene share them).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -43,39 +41,18 @@ from jaxtyping import Array, Float
 from .._camera import Camera
 from .._checks import check_choice
 from .._gbuffer import GBuffer
-from .._params import Params, param
-from .._safe import safe_div
+from .._params import Params, param, param_like
 from .._task import Sample, Task
 from ..frames import SHADOW_MAPS, Frame, FrameError
 from ._scene import MODELS, Lights, Materials, light_index
 from ._shade import ShadeConfig, shade
-from ._shadow import (
-    ShadowConfig,
-    ShadowMap,
-    ShadowParams,
-    shadow_visibility,
-)
+from ._shadow import ShadowConfig, ShadowMap, ShadowParams, shadow_terms
 
 #: The emitter types the task shades: the delta lights `ref_direct.exr` holds.
 DELTA_TYPES = ("point", "spot", "directional")
 
 #: `ShadeTaskConfig.shadows`: shadow terms from the frame's maps, or none.
 SHADOWS = ("maps", "none")
-
-
-def _as_shadow_param(name: str):
-    """A field declared as `ShadowParams.<name>` is: same default, unit and
-    interval (the task passes it on unchanged)."""
-    spec = ShadowParams.specs()[name]
-    default = next(
-        f.default for f in dataclasses.fields(ShadowParams) if f.name == name
-    )
-    bounds = {}
-    if spec.lo is not None:
-        bounds["ge" if spec.lo_closed else "gt"] = spec.lo
-    if spec.hi is not None:
-        bounds["le" if spec.hi_closed else "lt"] = spec.hi
-    return param(default, unit=spec.unit, **bounds)
 
 
 class ShadeTaskParams(Params):
@@ -99,9 +76,9 @@ class ShadeTaskParams(Params):
     """
 
     light_scale: Float[Array, ""] = param(1.0, unit="dimensionless", gt=0)
-    shadow_bias: Float[Array, ""] = _as_shadow_param("bias")
-    shadow_softness: Float[Array, ""] = _as_shadow_param("softness")
-    pcf_radius: Float[Array, ""] = _as_shadow_param("pcf_radius")
+    shadow_bias: Float[Array, ""] = param_like(ShadowParams, "bias")
+    shadow_softness: Float[Array, ""] = param_like(ShadowParams, "softness")
+    pcf_radius: Float[Array, ""] = param_like(ShadowParams, "pcf_radius")
 
 
 class ShadeTaskConfig(eqx.Module):
@@ -295,55 +272,6 @@ def _scaled(lights: Lights, scale, threshold: float | None) -> Lights:
     )
 
 
-#: Depth of the blocker `_shadow_terms` puts in front of every texel (finite:
-#: a non-finite depth is an empty texel).
-_BLOCKER = -1e30
-
-
-def _shadow_terms(gbuffer: GBuffer, maps: tuple, params, config) -> dict:
-    """`{light number: shadow term}` of every light with maps.
-
-    The terms of `shadow_visibility(gbuffer, maps[i], params, config=config)`
-    for every light `i`, with every face of one kind (projection and size)
-    in one `vmap`: one traced PCF kernel per kind for all lights, not one per
-    face (a cube map has six, and the compile time grows with each traced
-    kernel). A light of several faces is lit by the mean of the faces whose
-    frustum holds the point, 1 where none does (`shadow_visibility`'s rule):
-    each face's frustum is found with the same call on a copy of the face
-    whose every texel is a blocker in front of every point (0 inside the
-    frustum, 1 outside; no gradient), in the same `vmap`.
-    """
-    groups: dict[tuple, list] = collections.defaultdict(list)
-    for i, faces in enumerate(maps):
-        for m in faces or ():
-            groups[(m.projection, m.depth.shape)].append((i, m))
-    frozen = jax.lax.stop_gradient(params)
-
-    def one(m, p):
-        return shadow_visibility(gbuffer, m, p, config=config)
-
-    total: dict[int, Array] = {}
-    count: dict[int, Array] = {}
-    for faces in groups.values():
-        f = len(faces)
-        real = [m for _, m in faces]
-        blocked = [eqx.tree_at(lambda m: m.depth, m, jnp.full_like(m.depth, _BLOCKER))
-                   for m in real]  # fmt: skip
-        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *real, *blocked)
-        per = jax.tree.map(lambda *xs: jnp.stack(xs), *[params] * f, *[frozen] * f)
-        vis = jax.vmap(one)(stacked, per)
-        for k, (i, _) in enumerate(faces):
-            inside = vis[f + k] < 0.5
-            t = jnp.where(inside, vis[k], 0.0)
-            c = inside.astype(vis.dtype)
-            total[i] = t if i not in total else total[i] + t
-            count[i] = c if i not in count else count[i] + c
-    return {
-        i: jnp.where(count[i] > 0, safe_div(total[i], count[i]), 1.0)
-        for i in sorted(total)
-    }
-
-
 def shade_run(params: ShadeTaskParams, inputs: ShadeInputs, config, key):
     """`(image, {"visible_<k>": shadow term})` of `shade` on the inputs."""
     params = params.checked()
@@ -356,7 +284,7 @@ def shade_run(params: ShadeTaskParams, inputs: ShadeInputs, config, key):
             softness=params.shadow_softness,
             pcf_radius=params.pcf_radius,
         )
-        visibility = _shadow_terms(gbuffer, inputs.shadow_maps, sp, config.shadow)
+        visibility = shadow_terms(gbuffer, inputs.shadow_maps, sp, config=config.shadow)
     image = shade(
         gbuffer,
         inputs.camera,

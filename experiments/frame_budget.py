@@ -1,0 +1,319 @@
+"""How far the composed screen-space frame is from the path tracer, and which
+stage is to blame.
+
+    .venv/bin/python -m experiments.frame_budget --render \\
+        --out experiments/out/frame_budget
+    .venv/bin/python -m experiments.frame_budget --out experiments/out/frame_budget
+
+`--render` renders the scenes (`SCENES`: three lit family scenes and the
+built-in `lights`, at `--res` and `--spp`) with every reference a stage's
+ground truth needs: `beauty` (the path-traced target, `--passes` passes for
+its standard error), `direct` (Mitsuba's direct light of the delta lights,
+their ray-traced visibility and shadow maps), `ao` (ray-traced ambient
+visibility at radius `AO_RADIUS`, beyond every scene: the visibility of the
+constant environment), `ssr` (ray-traced reflected radiance) and `aa` (the
+converged point sample at each pixel centre). Then for each frame
+`ssfx.frame.compose` at `FrameParams()` is scored (MSE over every pixel and
+channel, linear radiance) against the beauty, with the stages replaced by
+their ground truth cumulatively, in the order of the pipeline:
+
+1. *shadow maps* -> the ray-traced visibility of each light;
+2. *direct light* (`ssfx.shade`'s BRDFs and lights) -> Mitsuba's direct
+   light (shadows included);
+3. *ambient occlusion* (GTAO) -> the ray-traced ambient visibility;
+4. *reflections* (SSR and its environment fallback) -> the ray-traced
+   reflected radiance;
+5. *aliasing* (one sample per pixel) -> scoring against the converged point
+   sample `aliased` instead of the box-filtered beauty;
+
+what is left is light no stage models (interreflections, the environment's
+light through rough plastic's coating, unsupported materials) plus the
+references' Monte Carlo noise, whose share is the noise floor
+`mean(stderr^2)` (the expected MSE of a perfect prediction; the aliased
+sample, rendered at the beauty's spp, has about the same). Each stage's
+share is the drop of the MSE when it is replaced, over the full frame's
+MSE: the shares sum to 1. One-at-a-time replacements (each stage alone,
+the others screen-space) are reported too: stages interact (AO darkens the
+colour buffer SSR reflects), so those do not sum to 1.
+
+`--fit` also fits the chain end to end (`ssfx fit composite`'s fields, against
+the beauty of each frame) and stage by stage (the shadow parameters against
+the direct reference, GTAO against the ray-traced visibility, SSR's
+thickness against the ray-traced reflections), and scores both composed
+frames against the beauty.
+
+Writes `frame_budget.json` in `--out` and prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ssfx import frames, tasks
+from ssfx.ao import GTAOParams, gtao
+from ssfx.fit import Sample, fit
+from ssfx.frame import (
+    FrameConfig,
+    FrameParams,
+    StageTruth,
+    compose,
+    direct_light,
+    frame_inputs,
+)
+from ssfx.shade import light_index
+
+#: The scenes of the budget: delta lights and a constant environment only.
+SCENES = (
+    "reflective-00001-lit",
+    "clutter-00001-lit",
+    "interiors-00001-lit",
+    "architecture-00001-lit",
+    "lights",
+)
+
+#: Radius of the ray-traced ambient visibility (world units): beyond every
+#: scene, so it is the visibility of the constant environment.
+AO_RADIUS = 1000.0
+
+
+def render(out: Path, scenes, *, res: str, spp: int, passes: int) -> None:
+    """Render every scene's frame 0 with the references of the budget."""
+    for scene in scenes:
+        cmd = [
+            sys.executable, "-m", "ssfx", "render", scene, "--out", str(out),
+            "--res", res, "--spp", str(spp), "--passes", str(passes),
+            "--refs", "beauty,direct,ao,ssr,aa", "--ao-radius", str(AO_RADIUS),
+            "--ao-spp", "256", "--shadow-size", "512", "--quiet", "--no-previews",
+        ]  # fmt: skip
+        print(" ".join(cmd[2:]), flush=True)
+        subprocess.run(cmd, check=True)
+
+
+def truths(frame: frames.Frame) -> dict:
+    """Every stage's ground truth, as `StageTruth` fields."""
+    emitters = frame.emitters()
+    index = light_index([e for e in emitters if e.get("type") != "constant"])
+    direct = frame.direct()
+    ssr = frame.layers("ssr", ["radiance"])
+    av, _ = frame.ao(max(frame.ao_radii()))
+    return {
+        "visibility": {
+            i: jnp.asarray(direct[f"visible_{k}"]) for k, i in index.items()
+        },
+        "direct": jnp.asarray(direct[""][..., :3]),
+        "ambient_visibility": jnp.asarray(av),
+        "reflected": jnp.asarray(ssr["radiance"][..., :3]),
+    }
+
+
+_compose = eqx.filter_jit(compose)
+_direct = eqx.filter_jit(direct_light)
+
+
+def _mse(x, y) -> float:
+    return float(np.mean((np.asarray(x, np.float64) - np.asarray(y, np.float64)) ** 2))
+
+
+def budget(folder: Path, params: FrameParams | None = None) -> dict:
+    """The error budget of one frame folder (see the module docstring).
+
+    The stages that do not depend on others (shadow terms, direct light,
+    GTAO) are computed once and passed to `compose` as `StageTruth`, so
+    that every variant is one of two compiled programs (with or without
+    given reflections): SSR always runs on the colour buffer of its variant.
+    """
+    frame = frames.read_frame(folder)
+    params = FrameParams() if params is None else params
+    inputs = frame_inputs(frame)
+    beauty = frame.image("beauty")[..., :3]
+    floor = float(np.mean(frame.image("beauty", layer=frames.STDERR_LAYER) ** 2))
+    aliased = frame.image("aa")[..., :3]
+    truth = truths(frame)
+    t = time.perf_counter()
+    full = _compose(inputs, params)
+    seconds = time.perf_counter() - t
+    screen = {
+        "direct": _direct(inputs, params),
+        "ambient_visibility": full.ambient_visibility,
+    }
+    traced = _direct(inputs, params, visibility=truth["visibility"])
+
+    def run(direct, av, reflected=None):
+        st = StageTruth(direct=direct, ambient_visibility=av, reflected=reflected)
+        return _compose(inputs, params, truth=st).image
+
+    recomposed = run(screen["direct"], screen["ambient_visibility"])
+    d_gt, av_gt, r_gt = (
+        truth[k] for k in ("direct", "ambient_visibility", "reflected")
+    )
+    av_ss = screen["ambient_visibility"]
+    cumulative = {
+        "shadow maps": run(traced, av_ss),
+        "direct light": run(d_gt, av_ss),
+        "ambient occlusion": run(d_gt, av_gt),
+        "reflections": run(d_gt, av_gt, r_gt),
+    }
+    mse = {"screen space": _mse(full.image, beauty)}
+    mse.update({f"+ {n}": _mse(image, beauty) for n, image in cumulative.items()})
+    mse["+ aliasing (vs the point sample)"] = _mse(cumulative["reflections"], aliased)
+    alone = {
+        "shadow maps": run(traced, av_ss),
+        "direct light": run(d_gt, av_ss),
+        "ambient occlusion": run(screen["direct"], av_gt),
+        "reflections": run(screen["direct"], av_ss, r_gt),
+    }
+    values = list(mse.values())
+    total = values[0]
+    names = [*cumulative, "aliasing"]
+    share = {n: (values[i] - values[i + 1]) / total for i, n in enumerate(names)}
+    share["unmodelled light"] = (values[-1] - floor) / total
+    share["reference noise"] = floor / total
+    return {
+        "frame": str(folder),
+        "scene": frame.scene,
+        "resolution": list(inputs.gbuffer.shape),
+        "mse": mse,
+        "noise floor": floor,
+        "share": share,
+        "alone": {n: (total - _mse(im, beauty)) / total for n, im in alone.items()},
+        "recomposed max abs difference": float(
+            np.max(np.abs(np.asarray(recomposed) - np.asarray(full.image)))
+        ),
+        "beauty mean": float(beauty.mean()),
+        "compose seconds (first call, with compile)": seconds,
+        "images": {
+            "beauty": beauty,
+            "screen space": np.asarray(full.image),
+            "every stage replaced": np.asarray(cumulative["reflections"]),
+        },
+    }
+
+
+def _gtao_of(params: FrameParams, inputs, key):
+    """The composed frame's GTAO stage alone (`compose`'s call and key)."""
+    key_ao, _ = jax.random.split(key)
+    ao = GTAOParams(
+        radius_multiplier=params.ao_radius_multiplier,
+        final_power=params.ao_final_power,
+    )
+    return gtao(inputs.gbuffer, inputs.camera, ao, radius=params.ao_radius,
+                config=FrameConfig().gtao, key=key_ao)  # fmt: skip
+
+
+def stage_fits(folder: Path, steps: int) -> FrameParams:
+    """`FrameParams` with each stage fitted against its own reference: the
+    shadow maps' bias and PCF radius against Mitsuba's direct light (the
+    `shade` task), GTAO's radius, multiplier and power against the
+    ray-traced ambient visibility, SSR's thickness against the ray-traced
+    reflections of the beauty (the `ssr` task)."""
+    frame = frames.read_frame(folder)
+    values = FrameParams().to_dict()
+    shade = tasks.get_task("shade")
+    fields = ("shadow_bias", "pcf_radius")
+    r = fit(shade, train=shade.samples(frame), fields=fields, max_steps=steps)
+    values.update({f: float(getattr(r.params, f)) for f in fields})
+    inputs = frame_inputs(frame)
+    av, _ = frame.ao(max(frame.ao_radii()))
+    covered = jnp.asarray(~np.asarray(inputs.gbuffer.sky), jnp.float32)
+    sample = Sample(inputs, jnp.asarray(av), covered)
+    fields = ("ao_radius", "ao_radius_multiplier", "ao_final_power")
+    r = fit(_gtao_of, FrameParams(), [sample], fields=fields, max_steps=steps)
+    values.update({f: float(getattr(r.params, f)) for f in fields})
+    ssr = tasks.get_task("ssr")
+    r = fit(ssr, train=ssr.samples(frame), fields=("thickness",), max_steps=steps)
+    values["ssr_thickness"] = float(r.params.thickness)
+    return FrameParams.from_dict(values)
+
+
+def fits(folder: Path, steps: int) -> dict:
+    """End-to-end vs stage-by-stage fits of one frame, scored on its beauty."""
+    frame = frames.read_frame(folder)
+    task = tasks.get_task("composite")
+    beauty = frame.image("beauty")[..., :3]
+    inputs = frame_inputs(frame)
+    out = {"defaults": _mse(_compose(inputs, FrameParams()).image, beauty)}
+    staged = stage_fits(folder, steps)
+    out["stage by stage"] = _mse(_compose(inputs, staged).image, beauty)
+    r = fit(task, train=task.samples(frame), max_steps=steps)
+    out["end to end"] = _mse(_compose(inputs, r.params).image, beauty)
+    out["params"] = {
+        "stage by stage": staged.to_dict(),
+        "end to end": r.params.to_dict(),
+    }
+    return out
+
+
+def _table(results: list[dict]) -> str:
+    names = list(results[0]["share"])
+    head = "| stage | " + " | ".join(r["scene"] for r in results) + " |"
+    rows = [head, "|---" * (len(results) + 1) + "|"]
+    rows.append("| MSE (screen space) | " + " | ".join(
+        f"{r['mse']['screen space']:.3g}" for r in results) + " |")  # fmt: skip
+    rows.append("| noise floor | " + " | ".join(
+        f"{r['noise floor']:.2g}" for r in results) + " |")  # fmt: skip
+    for n in names:
+        rows.append(f"| {n} | " + " | ".join(
+            f"{100 * r['share'][n]:.1f}%" for r in results) + " |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m experiments.frame_budget")
+    parser.add_argument(
+        "--out", type=Path, default=Path("experiments/out/frame_budget")
+    )
+    parser.add_argument("--scenes", default=",".join(SCENES))
+    parser.add_argument("--render", action="store_true", help="render first")
+    parser.add_argument("--res", default="192x144")
+    parser.add_argument("--spp", type=int, default=256)
+    parser.add_argument("--passes", type=int, default=4)
+    parser.add_argument("--fit", action="store_true", help="also compare fits")
+    parser.add_argument("--steps", type=int, default=8, help="fit steps")
+    args = parser.parse_args(argv)
+    scenes = [s for s in args.scenes.split(",") if s]
+    if args.render:
+        render(args.out, scenes, res=args.res, spp=args.spp, passes=args.passes)
+    results = []
+    for scene in scenes:
+        folder = frames.frame_dir(args.out, scene, 0)
+        r = budget(folder)
+        if args.fit:
+            r["fits"] = fits(folder, args.steps)
+        results.append(r)
+        print(f"{scene}: MSE {r['mse']['screen space']:.4g} "
+              f"(noise floor {r['noise floor']:.2g})", flush=True)  # fmt: skip
+    print(_table(results))
+    for r in results:
+        alone = ", ".join(f"{n} {100 * v:.1f}%" for n, v in r["alone"].items())
+        print(f"{r['scene']}: one at a time: {alone}")
+        if "fits" in r:
+            f = r["fits"]
+            print(
+                f"{r['scene']}: MSE defaults {f['defaults']:.4g}, stage by stage "
+                f"{f['stage by stage']:.4g}, end to end {f['end to end']:.4g}"
+            )
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "frame_budget.json"
+    tmp = path.with_suffix(".json.tmp")
+    saved = [{k: v for k, v in r.items() if k != "images"} for r in results]
+    tmp.write_text(json.dumps(saved, indent=2, default=float))
+    tmp.replace(path)
+    print(f"wrote {path}")
+    assert all(math.isfinite(r["mse"]["screen space"]) for r in results)
+    return {"results": results}
+
+
+if __name__ == "__main__":
+    jax.config.update("jax_platforms", "cpu")
+    main()

@@ -1,0 +1,497 @@
+"""The composed frame: every screen-space stage of a deferred renderer at once.
+
+For a covered pixel (surface point `x`, view direction `v`, the G-buffer's
+albedo `rho` and GGX alpha, the material table's constants) the composed
+frame is
+
+    L = D + L_env rho A + E_spec(v) L_r
+
+- `D`, *direct light*: `ssfx.shade` of the frame's point, spot and
+  directional lights, each shadowed by its shadow map (`shadow_visibility`,
+  PCF), intensities times `light_scale`;
+- `L_env rho A`, *ambient light*: the constant environment `L_env` (times
+  `environment_scale`) seen by a Lambertian surface under the ambient
+  visibility `A` of GTAO (radius `ao_radius`);
+- `E_spec L_r`, *reflections*: the split-sum approximation of the specular
+  lobe under the incoming light. `E_spec` is the lobe's directional albedo
+  (`specular_albedo`: Fresnel, GGX and masking of the pixel's material;
+  0 for diffuse materials) and `L_r` the lobe-normalised reflected radiance
+  (`data_gen.ssr`'s definition), from SSR over the lit colour buffer
+  `D + L_env rho A`: `L_r = radiance + (1 - confidence) L_env A`, the
+  environment (under the pixel's own ambient visibility) where the screen
+  has no answer.
+
+Sky pixels show `L_env` (times `environment_scale`). An optional MLAA pass
+antialiases the result (`FrameConfig(aa="mlaa")`).
+
+**What it leaves out** (and so what its error against a path tracer holds
+besides the stages' own errors): interreflected light (indirect diffuse
+light, reflections of reflections: the colour buffer SSR reads holds no
+reflections), the environment's glossy light on rough plastic's diffuse
+layer (the ambient term treats the layer as Lambertian with albedo `rho`),
+materials `ssfx.shade` cannot shade, and aliasing (one sample per pixel).
+
+**The error budget.** Each stage can be replaced by its ground truth
+(`StageTruth`): the ray-traced visibility of each light instead of its
+shadow map, the ray-traced ambient visibility instead of GTAO's, and the
+ray-traced reflected radiance instead of SSR's. The difference each
+replacement makes to the error against the path-traced image is the stage's
+share (`experiments/frame_budget.py`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from .._camera import Camera
+from .._checks import check_choice, check_int, resolve_key
+from .._gbuffer import GBuffer
+from .._params import Params, param, param_like
+from .._screen import dot, unit
+from ..aa import MLAAConfig, MLAAParams, mlaa
+from ..ao import GTAOConfig, GTAOParams, gtao
+from ..shade import (
+    Lights,
+    Materials,
+    ShadeTaskParams,
+    ShadowConfig,
+    ShadowParams,
+    fresnel_conductor,
+    fresnel_dielectric,
+    shade,
+    shadow_terms,
+    specular_albedo,
+)
+from ..ssr import SSRConfig, SSRParams, ssr
+
+#: `Reflectance.kind` values: no specular lobe, a conductor's, a dielectric's.
+KINDS = ("none", "conductor", "dielectric")
+
+#: Pixels per chunk of `reflection_weight`'s quadrature (bounds its memory).
+ALBEDO_CHUNK = 4096
+
+
+def _float(x) -> Array:
+    return jnp.asarray(x, jnp.result_type(x, jnp.float32))
+
+
+class Reflectance(eqx.Module):
+    """Per-material constants of the specular reflection term, indexed by the
+    G-buffer's `material_id` (row 0: the sky).
+
+    - `kind`: static tuple of `KINDS`, one per row: `"conductor"` (Mitsuba's
+      `conductor` and `roughconductor`), `"dielectric"` (the coating of
+      `roughplastic`), `"none"` (diffuse and everything else).
+    - `eta`, `k`: `(k, 3)` complex index of refraction of conductors.
+    - `ior`: `(k,)` relative index of dielectric coatings.
+    - `specular_reflectance`: `(k, 3)` scale of the specular lobe.
+    """
+
+    kind: tuple[str, ...] = eqx.field(static=True)
+    eta: Float[Array, "k 3"] = eqx.field(converter=_float)
+    k: Float[Array, "k 3"] = eqx.field(converter=_float)
+    ior: Float[Array, " k"] = eqx.field(converter=_float)
+    specular_reflectance: Float[Array, "k 3"] = eqx.field(converter=_float)
+
+    def __check_init__(self):
+        n = len(self.kind)
+        for kind in self.kind:
+            check_choice("kind", kind, KINDS)
+        for name, shape in (
+            ("eta", (n, 3)),
+            ("k", (n, 3)),
+            ("specular_reflectance", (n, 3)),
+            ("ior", (n,)),
+        ):
+            if tuple(getattr(self, name).shape) != shape:
+                raise ValueError(
+                    f"`{name}` must have shape {shape} (one row per material), "
+                    f"got {tuple(getattr(self, name).shape)}"
+                )  # fmt: skip
+
+    @classmethod
+    def from_records(cls, materials: Sequence[Mapping]) -> Reflectance:
+        """The table of a frame's material records (`Frame.materials()`, each
+        with `"id"` and `"shading"`). A smooth conductor without `eta`/`k`
+        (recorded before they were) is a perfect mirror (`eta = 0, k = 1`,
+        Mitsuba's `material="none"`)."""
+        n = 1 + max((int(m["id"]) for m in materials), default=0)
+        kind = ["none"] * n
+        eta, kk = np.zeros((n, 3)), np.ones((n, 3))
+        ior, spec = np.full(n, 1.5), np.ones((n, 3))
+        for m in materials:
+            i, shading = int(m["id"]), m.get("shading", {})
+            model = shading.get("model")
+            if model in ("conductor", "roughconductor"):
+                kind[i] = "conductor"
+                eta[i] = np.broadcast_to(shading.get("eta", 0.0), 3)
+                kk[i] = np.broadcast_to(shading.get("k", 1.0), 3)
+            elif model == "roughplastic":
+                kind[i] = "dielectric"
+                ior[i] = float(shading.get("eta", 1.49 / 1.000277))
+            else:
+                continue
+            spec[i] = np.broadcast_to(shading.get("specular_reflectance", 1.0), 3)
+        return cls(kind=tuple(kind), eta=eta, k=kk, ior=ior, specular_reflectance=spec)
+
+
+def reflection_weight(
+    gbuffer: GBuffer, camera: Camera, reflectance: Reflectance
+) -> Float[Array, "h w 3"]:
+    """`E_spec(v)`: the directional albedo of every pixel's specular lobe
+    (`specular_albedo` at the G-buffer's alpha and the view's cosine, with
+    the material's Fresnel, times its `specular_reflectance`); 0 at sky,
+    at materials of kind `"none"` and where the normal faces away.
+
+    Depends on the G-buffer and the table only: compute it once per frame.
+    """
+    dtype = gbuffer.position.dtype
+    h, w = gbuffer.shape
+    sky = gbuffer.sky_for(camera)
+    good = jnp.all(jnp.isfinite(gbuffer.position), -1) & jnp.all(
+        jnp.isfinite(gbuffer.normal), -1
+    )
+    sky = sky | ~good | ~jnp.isfinite(gbuffer.roughness)
+    mid = jnp.clip(jnp.where(sky, 0, gbuffer.material_id), 0, len(reflectance.kind) - 1)
+    x = jnp.where(sky[..., None], 0.0, gbuffer.position)
+    n = jnp.where(sky[..., None], 0.0, gbuffer.normal)
+    o = camera.origin.astype(dtype)
+    v = unit(tuple(o[i] - x[..., i] for i in range(3)), (0.0, 0.0, 1.0))
+    mu = jnp.where(sky, 0.0, dot(tuple(n[..., i] for i in range(3)), v))
+    alpha = jnp.where(sky, 1.0, jnp.clip(gbuffer.roughness, 0.0, 1e3))
+    kinds = np.array(reflectance.kind)
+    is_conductor = jnp.asarray(kinds == "conductor")[mid]
+    is_dielectric = jnp.asarray(kinds == "dielectric")[mid]
+    eta = reflectance.eta.astype(dtype)[mid]
+    k = reflectance.k.astype(dtype)[mid]
+    ior = reflectance.ior.astype(dtype)[mid]
+
+    def albedo(args):
+        mu_, a_, eta_, k_, ior_ = args
+        zero = jnp.zeros_like(mu_)
+        e_c = jnp.zeros((*mu_.shape, 3), mu_.dtype)
+        if "conductor" in kinds:
+            e_c = specular_albedo(
+                mu_,
+                a_,
+                lambda cos: fresnel_conductor(
+                    cos[..., None], eta_[..., None, :], k_[..., None, :]
+                ),
+            )
+        e_d = zero
+        if "dielectric" in kinds:
+            e_d = specular_albedo(
+                mu_, a_, lambda cos: fresnel_dielectric(cos, ior_[..., None])
+            )
+        return e_c, e_d
+
+    # Flat pixels in chunks: the quadrature's nodes are a trailing axis.
+    count = h * w
+    pad = (-count) % ALBEDO_CHUNK
+
+    def chunked(a):
+        a = a.reshape((count, *a.shape[2:]))
+        a = jnp.pad(a, [(0, pad)] + [(0, 0)] * (a.ndim - 1))
+        return a.reshape((-1, ALBEDO_CHUNK, *a.shape[1:]))
+
+    e_c, e_d = jax.lax.map(albedo, tuple(chunked(a) for a in (mu, alpha, eta, k, ior)))
+    e_c = e_c.reshape((-1, 3))[:count].reshape((h, w, 3))
+    e_d = e_d.reshape(-1)[:count].reshape((h, w))
+    spec = reflectance.specular_reflectance.astype(dtype)[mid]
+    e = jnp.where(is_conductor[..., None], e_c, 0.0)
+    e = jnp.where(is_dielectric[..., None], e_d[..., None], e)
+    return jnp.where((sky | (mu <= 0))[..., None], 0.0, e * spec)
+
+
+class FrameParams(Params):
+    """Continuous parameters of the composed frame.
+
+    Each field passed on to a stage is declared as that stage declares it
+    (same default, unit and interval):
+
+    - `light_scale`: `ShadeTaskParams.light_scale`: multiplies every delta
+      light's intensity or irradiance (dimensionless).
+    - `shadow_bias`, `shadow_softness`, `pcf_radius`: `ShadowParams.bias`,
+      `.softness`, `.pcf_radius` (texels of the shadow map, pixels).
+    - `environment_scale`: multiplies the constant environment radiance in
+      the ambient term, the reflections' fallback and the sky
+      (dimensionless, > 0; 1 as rendered). A renderer's ambient boost: above
+      1 it stands in for the interreflected light the frame leaves out.
+    - `ao_radius`: the radius of the ambient visibility GTAO estimates (its
+      `radius` input), world units, > 0 (default 1: a room's scale).
+    - `ao_radius_multiplier`, `ao_final_power`: `GTAOParams.radius_multiplier`
+      and `.final_power` (dimensionless).
+    - `ssr_thickness`, `ssr_max_distance`: `SSRParams.thickness` and
+      `.max_distance` (world units).
+    """
+
+    light_scale: Float[Array, ""] = param_like(ShadeTaskParams, "light_scale")
+    shadow_bias: Float[Array, ""] = param_like(ShadowParams, "bias")
+    shadow_softness: Float[Array, ""] = param_like(ShadowParams, "softness")
+    pcf_radius: Float[Array, ""] = param_like(ShadowParams, "pcf_radius")
+    environment_scale: Float[Array, ""] = param(1.0, unit="dimensionless", gt=0)
+    ao_radius: Float[Array, ""] = param(1.0, unit="world units", gt=0)
+    ao_radius_multiplier: Float[Array, ""] = param_like(GTAOParams, "radius_multiplier")
+    ao_final_power: Float[Array, ""] = param_like(GTAOParams, "final_power")
+    ssr_thickness: Float[Array, ""] = param_like(SSRParams, "thickness")
+    ssr_max_distance: Float[Array, ""] = param_like(SSRParams, "max_distance")
+
+
+class FrameConfig(eqx.Module):
+    """Static settings of the composed frame (changing one recompiles).
+
+    Flat plain values (a params file records them):
+
+    - `shadows`: `"maps"` (each light with shadow maps is shadowed by them)
+      or `"none"`.
+    - `ao`: `"gtao"` or `"none"` (ambient visibility 1).
+    - `reflections`: `"ssr"` or `"none"` (the environment fallback only).
+    - `aa`: `"none"` or `"mlaa"` (an MLAA pass over the result, edges from
+      the G-buffer and the colour).
+    - `pcf_max_radius`: `ShadowConfig.max_radius` (texels).
+    - `gtao_slices`, `gtao_steps`: `GTAOConfig.slices`, `.steps`.
+    - `ssr_steps`, `ssr_rays`: `SSRConfig.steps`, `.rays`.
+    """
+
+    shadows: str = eqx.field(static=True, default="maps")
+    ao: str = eqx.field(static=True, default="gtao")
+    reflections: str = eqx.field(static=True, default="ssr")
+    aa: str = eqx.field(static=True, default="none")
+    pcf_max_radius: int = eqx.field(static=True, default=1)
+    gtao_slices: int = eqx.field(static=True, default=3)
+    gtao_steps: int = eqx.field(static=True, default=3)
+    ssr_steps: int = eqx.field(static=True, default=64)
+    ssr_rays: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        check_choice("shadows", self.shadows, ("maps", "none"))
+        check_choice("ao", self.ao, ("gtao", "none"))
+        check_choice("reflections", self.reflections, ("ssr", "none"))
+        check_choice("aa", self.aa, ("none", "mlaa"))
+        check_int("pcf_max_radius", self.pcf_max_radius, minimum=0)
+        self.gtao, self.ssr  # noqa: B018 (their own checks)
+
+    @property
+    def gtao(self) -> GTAOConfig:
+        return GTAOConfig(slices=self.gtao_slices, steps=self.gtao_steps)
+
+    @property
+    def ssr(self) -> SSRConfig:
+        return SSRConfig(steps=self.ssr_steps, rays=self.ssr_rays)
+
+    @property
+    def shadow(self) -> ShadowConfig:
+        return ShadowConfig(max_radius=self.pcf_max_radius)
+
+
+class FrameInputs(eqx.Module):
+    """Everything the composed frame reads, no reference among it.
+
+    - `gbuffer`, `camera`: the frame.
+    - `lights`: its delta lights and its constant environment (`Lights`).
+    - `materials`: the material table of `ssfx.shade`.
+    - `shadow_maps`: per light number (local lights first, then directional
+      ones) a tuple of its `ShadowMap`s, or `None` (unshadowed).
+    - `reflection_weight`: `(h, w, 3)` `E_spec` of `reflection_weight`.
+    - `layout`: static description of the lights and tables (what the frames
+      of one fit must share).
+    """
+
+    gbuffer: GBuffer
+    camera: Camera
+    lights: Lights
+    materials: Materials
+    shadow_maps: tuple
+    reflection_weight: Float[Array, "h w 3"]
+    layout: str = eqx.field(static=True, default="")
+
+
+class StageTruth(NamedTuple):
+    """Ground truth put in place of a stage (`None`: the stage runs).
+
+    - `visibility`: `{light number: (h, w) visibility}` replacing every
+      light's shadow-map term (lights not in it are unshadowed).
+    - `direct`: `(h, w, 3)` direct light of the delta lights replacing
+      `ssfx.shade`'s (shadows included: `visibility` is then unused).
+    - `ambient_visibility`: `(h, w)` replacing GTAO's.
+    - `reflected`: `(h, w, 3)` lobe-normalised reflected radiance replacing
+      SSR and its fallback.
+    """
+
+    visibility: Mapping[int, Array] | None = None
+    direct: Float[Array, "h w 3"] | None = None
+    ambient_visibility: Float[Array, "h w"] | None = None
+    reflected: Float[Array, "h w 3"] | None = None
+
+
+class FrameResult(NamedTuple):
+    """What `compose` returns (every image `(h, w, 3)`, linear radiance).
+
+    - `image`: the composed frame (after MLAA when configured).
+    - `lit`: direct + ambient light (the colour buffer SSR reads).
+    - `reflected`: `L_r`, the lobe-normalised reflected radiance used.
+    - `ambient_visibility`: `(h, w)` the ambient visibility used.
+    - `confidence`: `(h, w)` SSR's confidence (0 without SSR).
+    """
+
+    image: Float[Array, "h w 3"]
+    lit: Float[Array, "h w 3"]
+    reflected: Float[Array, "h w 3"]
+    ambient_visibility: Float[Array, "h w"]
+    confidence: Float[Array, "h w"]
+
+
+def direct_light(
+    inputs: FrameInputs,
+    params: FrameParams,
+    *,
+    config: FrameConfig = FrameConfig(),  # noqa: B008 (immutable, static)
+    visibility: Mapping[int, Array] | None = None,
+) -> Float[Array, "h w 3"]:
+    """The direct light of the frame's delta lights (`ssfx.shade`, intensities
+    times `light_scale`), each shadowed by its shadow maps (`shadow_terms`
+    with the params' bias, softness and PCF radius) unless `visibility`
+    (`{light number: (h, w)}`) is given or `config.shadows == "none"`. No
+    environment term."""
+    gb, cam = inputs.gbuffer, inputs.camera
+    base = inputs.lights
+    lights = eqx.tree_at(
+        lambda lt: (lt.intensity, lt.sun_irradiance, lt.environment),
+        base,
+        (
+            base.intensity * params.light_scale,
+            base.sun_irradiance * params.light_scale,
+            jnp.zeros_like(base.environment),
+        ),
+    )
+    if visibility is not None:
+        visibility = dict(visibility)
+    elif config.shadows == "maps":
+        sp = ShadowParams(
+            bias=params.shadow_bias,
+            softness=params.shadow_softness,
+            pcf_radius=params.pcf_radius,
+        )
+        visibility = shadow_terms(gb, inputs.shadow_maps, sp, config=config.shadow)
+    else:
+        visibility = {}
+    return shade(gb, cam, lights, inputs.materials, visibility=visibility)
+
+
+def ambient_visibility(
+    inputs: FrameInputs,
+    params: FrameParams,
+    *,
+    config: FrameConfig = FrameConfig(),  # noqa: B008 (immutable, static)
+    key: PRNGKeyArray | None = None,
+) -> Float[Array, "h w"]:
+    """GTAO's ambient visibility of the frame at radius `ao_radius`, with the
+    params' radius multiplier and final power and the config's slices and
+    steps (`compose` passes the first half of its key)."""
+    ao_params = GTAOParams(
+        radius_multiplier=params.ao_radius_multiplier,
+        final_power=params.ao_final_power,
+    )
+    return gtao(
+        inputs.gbuffer,
+        inputs.camera,
+        ao_params,
+        radius=params.ao_radius,
+        config=config.gtao,
+        key=key,
+    )
+
+
+def compose(
+    inputs: FrameInputs,
+    params: FrameParams,
+    *,
+    config: FrameConfig = FrameConfig(),  # noqa: B008 (immutable, static)
+    truth: StageTruth | None = None,
+    key: PRNGKeyArray | None = None,
+) -> FrameResult:
+    """The composed frame of `inputs` (see the module docstring).
+
+    **Arguments:**
+
+    - `inputs`: `FrameInputs` (`frame_inputs(frame)` reads them from a frame
+      folder).
+    - `params`: `FrameParams`.
+    - `config`: `FrameConfig` (which stages run, their static settings).
+    - `truth`: `StageTruth`: ground truth in place of stages.
+    - `key`: PRNG key of GTAO's noise and SSR's rays (`None`: fixed).
+
+    **Returns:** a `FrameResult`.
+    """
+    if not isinstance(params, FrameParams):
+        raise TypeError(f"`params` must be FrameParams, got {type(params).__name__}")
+    if not isinstance(config, FrameConfig):
+        raise TypeError(f"`config` must be FrameConfig, got {type(config).__name__}")
+    truth = StageTruth() if truth is None else truth
+    params = params.checked()
+    key_ao, key_ssr = jax.random.split(resolve_key(key))
+    gb, cam = inputs.gbuffer, inputs.camera
+    dtype = gb.position.dtype
+    environment = inputs.lights.environment.astype(dtype) * params.environment_scale
+    if truth.direct is not None:
+        direct = jnp.asarray(truth.direct, dtype)
+    else:
+        direct = direct_light(
+            inputs, params, config=config, visibility=truth.visibility
+        )
+    if truth.ambient_visibility is not None:
+        av = jnp.asarray(truth.ambient_visibility, dtype)
+    elif config.ao == "gtao":
+        av = ambient_visibility(inputs, params, config=config, key=key_ao)
+    else:
+        av = jnp.ones(gb.shape, dtype)
+    # The ambient term: `shade` of the environment alone (no delta lights).
+    ambient = shade(
+        gb,
+        cam,
+        eqx.tree_at(lambda lt: lt.environment, Lights.create(dtype=dtype), environment),
+        inputs.materials,
+        ambient_visibility=av,
+    )
+    lit = direct + ambient
+    fallback = environment * av[..., None]
+    confidence = jnp.zeros(gb.shape, dtype)
+    if truth.reflected is not None:
+        reflected = jnp.asarray(truth.reflected, dtype)
+    elif config.reflections == "ssr":
+        ssr_params = SSRParams(
+            thickness=params.ssr_thickness, max_distance=params.ssr_max_distance
+        )
+        r = ssr(gb, cam, lit, ssr_params, config=config.ssr, key=key_ssr)
+        confidence = r.confidence
+        reflected = r.radiance + (1.0 - confidence)[..., None] * fallback
+    else:
+        reflected = fallback
+    sky = gb.sky_for(cam)[..., None]
+    image = lit + inputs.reflection_weight.astype(dtype) * reflected
+    image = jnp.where(sky, environment, image)
+    if config.aa == "mlaa":
+        image = mlaa(gb, cam, image, MLAAParams(), config=MLAAConfig())
+    return FrameResult(image, lit, reflected, av, confidence)
+
+
+__all__ = [
+    "KINDS",
+    "FrameConfig",
+    "FrameInputs",
+    "FrameParams",
+    "FrameResult",
+    "Reflectance",
+    "StageTruth",
+    "ambient_visibility",
+    "compose",
+    "direct_light",
+    "reflection_weight",
+]
