@@ -186,6 +186,28 @@ def test_composition_with_every_stage_given_is_the_formula():
     assert 0.02 < weight[mid == 3].min() and weight[mid == 3].max() < 0.3
 
 
+def test_reflection_weight_is_the_albedo_quadrature_at_every_pixel():
+    """The table lookup against `specular_albedo` at each pixel's own
+    `(mu, alpha)`: within the table's stated 0.4%."""
+    inputs = _crease_inputs()
+    gb, cam = inputs.gbuffer, inputs.camera
+    w = np.asarray(inputs.reflection_weight)
+    mid = np.asarray(gb.material_id)
+    v = np.asarray(cam.origin) - np.asarray(gb.position)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    mu = np.sum(np.asarray(gb.normal) * v, -1)
+    alpha = np.asarray(gb.roughness)
+    eta, k = jnp.array([0.2, 0.92, 1.1]), jnp.array([3.9, 2.45, 2.14])
+    for model, fresnel in (
+        (2, lambda c: S.fresnel_conductor(c[..., None], eta, k)),
+        (3, lambda c: S.fresnel_dielectric(c[..., None], 1.49)),
+    ):
+        sel = (mid == model) & (mu > 0)
+        ref = np.asarray(S.specular_albedo(mu[sel], alpha[sel], fresnel))
+        np.testing.assert_allclose(w[sel], np.broadcast_to(ref, w[sel].shape),
+                                   rtol=4e-3)  # fmt: skip
+
+
 def test_stages_run_and_respond_to_their_params():
     inputs = _crease_inputs()
     base = compose(inputs, F.FrameParams())

@@ -9,6 +9,7 @@ albedo; `StageTruth` holds ground truth for the error budget.
 """
 
 from ._compose import (
+    ALBEDO_TABLE as ALBEDO_TABLE,
     KINDS as KINDS,
     FrameConfig as FrameConfig,
     FrameInputs as FrameInputs,
@@ -16,6 +17,7 @@ from ._compose import (
     FrameResult as FrameResult,
     Reflectance as Reflectance,
     StageTruth as StageTruth,
+    albedo_tables as albedo_tables,
     ambient_visibility as ambient_visibility,
     compose as compose,
     direct_light as direct_light,

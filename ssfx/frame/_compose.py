@@ -54,6 +54,7 @@ from .._camera import Camera
 from .._checks import check_choice, check_int, resolve_key
 from .._gbuffer import GBuffer
 from .._params import Params, param, param_like
+from .._safe import safe_sqrt
 from .._screen import dot, unit
 from ..aa import MLAAConfig, MLAAParams, mlaa
 from ..ao import GTAOConfig, GTAOParams, gtao
@@ -73,9 +74,6 @@ from ..ssr import SSRConfig, SSRParams, ssr
 
 #: `Reflectance.kind` values: no specular lobe, a conductor's, a dielectric's.
 KINDS = ("none", "conductor", "dielectric")
-
-#: Pixels per chunk of `reflection_weight`'s quadrature (bounds its memory).
-ALBEDO_CHUNK = 4096
 
 
 def _float(x) -> Array:
@@ -142,72 +140,81 @@ class Reflectance(eqx.Module):
         return cls(kind=tuple(kind), eta=eta, k=kk, ior=ior, specular_reflectance=spec)
 
 
+#: Size of each material's directional-albedo table (alpha x mu, both in
+#: square-root spacing over [0, 1]): bilinear lookups are within 0.4% of the
+#: direct quadrature (`specular_albedo`) over random `(mu, alpha)` (mean
+#: 0.02%); 32 x 32 was 0.8%.
+ALBEDO_TABLE = 64
+
+
+def albedo_tables(reflectance: Reflectance, dtype=jnp.float32) -> Array:
+    """`(k, n, n, 3)`: each material's `E_spec` at `alpha = (i / (n - 1))^2`
+    and `mu = (j / (n - 1))^2` (`n = ALBEDO_TABLE`), times its
+    `specular_reflectance`; 0 for materials of kind `"none"`."""
+    t = jnp.linspace(0.0, 1.0, ALBEDO_TABLE, dtype=dtype)
+    alpha = (t * t)[:, None]
+    mu = jnp.maximum(t * t, 1e-4)[None, :]  # the limit at grazing views
+    eta = reflectance.eta.astype(dtype)[:, None, None, None, :]
+    k = reflectance.k.astype(dtype)[:, None, None, None, :]
+    ior = reflectance.ior.astype(dtype)[:, None, None, None, None]
+    kinds = np.array(reflectance.kind)
+    conductor = specular_albedo(
+        mu, alpha, lambda c: fresnel_conductor(c[..., None], eta, k)
+    )
+    dielectric = specular_albedo(
+        mu, alpha, lambda c: fresnel_dielectric(c[..., None], ior)
+    )
+    table = jnp.where(
+        jnp.asarray(kinds == "conductor")[:, None, None, None],
+        conductor,
+        jnp.where(jnp.asarray(kinds == "dielectric")[:, None, None, None],
+                  dielectric, 0.0),
+    )  # fmt: skip
+    spec = reflectance.specular_reflectance.astype(dtype)[:, None, None, :]
+    return table * spec
+
+
 def reflection_weight(
     gbuffer: GBuffer, camera: Camera, reflectance: Reflectance
 ) -> Float[Array, "h w 3"]:
-    """`E_spec(v)`: the directional albedo of every pixel's specular lobe
-    (`specular_albedo` at the G-buffer's alpha and the view's cosine, with
-    the material's Fresnel, times its `specular_reflectance`); 0 at sky,
-    at materials of kind `"none"` and where the normal faces away.
+    """`E_spec(v)`: the directional albedo of every pixel's specular lobe (the
+    material's Fresnel, GGX at the G-buffer's alpha clipped to [0, 1], the
+    view's cosine), times its `specular_reflectance`: a bilinear lookup in
+    `albedo_tables`. 0 at sky, at materials of kind `"none"` and where the
+    normal faces away.
 
     Depends on the G-buffer and the table only: compute it once per frame.
     """
     dtype = gbuffer.position.dtype
-    h, w = gbuffer.shape
     sky = gbuffer.sky_for(camera)
     good = jnp.all(jnp.isfinite(gbuffer.position), -1) & jnp.all(
         jnp.isfinite(gbuffer.normal), -1
     )
     sky = sky | ~good | ~jnp.isfinite(gbuffer.roughness)
-    mid = jnp.clip(jnp.where(sky, 0, gbuffer.material_id), 0, len(reflectance.kind) - 1)
+    count = len(reflectance.kind)
+    mid = jnp.clip(jnp.where(sky, 0, gbuffer.material_id), 0, count - 1)
     x = jnp.where(sky[..., None], 0.0, gbuffer.position)
     n = jnp.where(sky[..., None], 0.0, gbuffer.normal)
     o = camera.origin.astype(dtype)
     v = unit(tuple(o[i] - x[..., i] for i in range(3)), (0.0, 0.0, 1.0))
     mu = jnp.where(sky, 0.0, dot(tuple(n[..., i] for i in range(3)), v))
-    alpha = jnp.where(sky, 1.0, jnp.clip(gbuffer.roughness, 0.0, 1e3))
-    kinds = np.array(reflectance.kind)
-    is_conductor = jnp.asarray(kinds == "conductor")[mid]
-    is_dielectric = jnp.asarray(kinds == "dielectric")[mid]
-    eta = reflectance.eta.astype(dtype)[mid]
-    k = reflectance.k.astype(dtype)[mid]
-    ior = reflectance.ior.astype(dtype)[mid]
+    alpha = jnp.where(sky, 1.0, gbuffer.roughness)
+    size = ALBEDO_TABLE
+    table = albedo_tables(reflectance, dtype).reshape(count * size * size, 3)
+    xa = safe_sqrt(jnp.clip(alpha, 0.0, 1.0)) * (size - 1)
+    xm = safe_sqrt(jnp.clip(mu, 0.0, 1.0)) * (size - 1)
+    ia = jnp.clip(jnp.floor(xa), 0, size - 2).astype(jnp.int32)
+    im = jnp.clip(jnp.floor(xm), 0, size - 2).astype(jnp.int32)
+    fa, fm = (xa - ia)[..., None], (xm - im)[..., None]
+    base = (mid * size + ia) * size + im
 
-    def albedo(args):
-        mu_, a_, eta_, k_, ior_ = args
-        zero = jnp.zeros_like(mu_)
-        e_c = jnp.zeros((*mu_.shape, 3), mu_.dtype)
-        if "conductor" in kinds:
-            e_c = specular_albedo(
-                mu_,
-                a_,
-                lambda cos: fresnel_conductor(
-                    cos[..., None], eta_[..., None, :], k_[..., None, :]
-                ),
-            )
-        e_d = zero
-        if "dielectric" in kinds:
-            e_d = specular_albedo(
-                mu_, a_, lambda cos: fresnel_dielectric(cos, ior_[..., None])
-            )
-        return e_c, e_d
+    def at(di, dj):
+        return jnp.take(table, base + di * size + dj, axis=0)
 
-    # Flat pixels in chunks: the quadrature's nodes are a trailing axis.
-    count = h * w
-    pad = (-count) % ALBEDO_CHUNK
-
-    def chunked(a):
-        a = a.reshape((count, *a.shape[2:]))
-        a = jnp.pad(a, [(0, pad)] + [(0, 0)] * (a.ndim - 1))
-        return a.reshape((-1, ALBEDO_CHUNK, *a.shape[1:]))
-
-    e_c, e_d = jax.lax.map(albedo, tuple(chunked(a) for a in (mu, alpha, eta, k, ior)))
-    e_c = e_c.reshape((-1, 3))[:count].reshape((h, w, 3))
-    e_d = e_d.reshape(-1)[:count].reshape((h, w))
-    spec = reflectance.specular_reflectance.astype(dtype)[mid]
-    e = jnp.where(is_conductor[..., None], e_c, 0.0)
-    e = jnp.where(is_dielectric[..., None], e_d[..., None], e)
-    return jnp.where((sky | (mu <= 0))[..., None], 0.0, e * spec)
+    e = (at(0, 0) * (1 - fa) + at(1, 0) * fa) * (1 - fm) + (
+        at(0, 1) * (1 - fa) + at(1, 1) * fa
+    ) * fm
+    return jnp.where((sky | (mu <= 0))[..., None], 0.0, e)
 
 
 class FrameParams(Params):
@@ -483,6 +490,7 @@ def compose(
 
 
 __all__ = [
+    "ALBEDO_TABLE",
     "KINDS",
     "FrameConfig",
     "FrameInputs",
@@ -490,6 +498,7 @@ __all__ = [
     "FrameResult",
     "Reflectance",
     "StageTruth",
+    "albedo_tables",
     "ambient_visibility",
     "compose",
     "direct_light",
