@@ -3,6 +3,7 @@ the composed frame against the path tracer on a committed lit frame."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import equinox as eqx
@@ -108,6 +109,7 @@ def test_reflectance_from_records():
                       ior=np.ones(1), specular_reflectance=np.ones((1, 3)))  # fmt: skip
 
 
+@functools.cache
 def _crease_inputs(dtype=jnp.float32, width=24, height=18):
     """The crease: floor diffuse (id 1), wall rough copper (id 2), left third
     rough plastic (id 3); a point light, a sun and a constant environment."""
@@ -238,23 +240,29 @@ def test_bad_arguments_are_named():
         F.FrameParams(environment_scale=0.0)
 
 
-#: Fields checked together along one random direction (one compilation);
-#: SSR's thickness in the slow suite (its march compiles for a minute).
+#: Fields checked together along one random direction (one compilation):
+#: the lights' by default (the direct and ambient terms alone); GTAO's and
+#: SSR's through every stage in the slow suite (their float64 gradients
+#: compile for a minute; each effect's own are checked by default).
 _FIELDS = {
-    "default": ("light_scale", "environment_scale", "ao_final_power", "ao_radius"),
-    "ssr": ("ssr_thickness", "ssr_max_distance"),
+    "lights": ("light_scale", "environment_scale"),
+    "stages": ("ao_final_power", "ao_radius", "ssr_thickness", "ssr_max_distance"),
 }
 
 
 @pytest.mark.parametrize(
-    "group", ["default", pytest.param("ssr", marks=pytest.mark.slow)]
+    "group", ["lights", pytest.param("stages", marks=pytest.mark.slow)]
 )
 def test_gradients_wrt_params_match_central_differences(group):
     with jax.enable_x64(True):
         inputs = _crease_inputs(jnp.float64, 16, 12)
-        reflections = "ssr" if group == "ssr" else "none"  # SSR compiles slowly
+        stages = "gtao" if group == "stages" else "none"
         config = F.FrameConfig(
-            gtao_slices=2, gtao_steps=2, ssr_steps=12, reflections=reflections
+            gtao_slices=2,
+            gtao_steps=2,
+            ssr_steps=12,
+            ao=stages,
+            reflections="ssr" if group == "stages" else "none",
         )
         u = jnp.asarray(np.random.default_rng(2).standard_normal((12, 16, 3)))
         base = F.FrameParams().to_dict()
@@ -281,6 +289,21 @@ def lit():
     return frame, F.frame_inputs(frame)
 
 
+def test_composed_frame_is_closer_to_the_path_tracer_than_its_direct_light(lit):
+    """The reference test: on a committed lit family frame, the composed
+    frame at its defaults (direct + ambient + reflections) is closer to the
+    path-traced beauty than Mitsuba's own direct light alone, and its error
+    is above the beauty's noise floor (the frame leaves light out)."""
+    frame, inputs = lit
+    r = compose(inputs, F.FrameParams())
+    beauty = frame.image("beauty")[..., :3]
+    floor = np.mean(frame.image("beauty", layer=frames.STDERR_LAYER) ** 2)
+    mse = np.mean((np.asarray(r.image) - beauty) ** 2)
+    direct = frame.direct()[""][..., :3]
+    assert np.isfinite(mse) and floor < mse < 0.6 * np.mean((direct - beauty) ** 2)
+
+
+@pytest.mark.slow  # 30-40 s (five compilations of the budget)
 def test_composed_frame_against_the_path_tracer_and_its_stages(lit):
     """On a committed lit family frame: the composed frame is closer to the
     path-traced beauty than direct light alone, and with every stage

@@ -167,12 +167,18 @@ def test_every_effect_of_the_task_table_is_covered():
 #: Known failures (strict: a fix makes the case fail until it is removed here).
 KNOWN: dict[str, str] = {}
 
+#: In the slow suite: the composed frame compiles its every stage (40-60 s);
+#: each stage (shade, gtao, ssr) is checked here by default on its own.
+SLOW = {"composite"}
+
 
 @pytest.mark.parametrize(
     "name",
     [
         pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN[n]))
         if n in KNOWN
+        else pytest.param(n, marks=pytest.mark.slow)
+        if n in SLOW
         else n
         for n in sorted(EFFECTS)
     ],

@@ -174,6 +174,10 @@ def albedo_tables(reflectance: Reflectance, dtype=jnp.float32) -> Array:
     return table * spec
 
 
+#: Compiled once per table shape: the quadrature is large for eager dispatch.
+_albedo_tables = eqx.filter_jit(albedo_tables)
+
+
 def reflection_weight(
     gbuffer: GBuffer, camera: Camera, reflectance: Reflectance
 ) -> Float[Array, "h w 3"]:
@@ -200,7 +204,7 @@ def reflection_weight(
     mu = jnp.where(sky, 0.0, dot(tuple(n[..., i] for i in range(3)), v))
     alpha = jnp.where(sky, 1.0, gbuffer.roughness)
     size = ALBEDO_TABLE
-    table = albedo_tables(reflectance, dtype).reshape(count * size * size, 3)
+    table = _albedo_tables(reflectance, dtype).reshape(count * size * size, 3)
     xa = safe_sqrt(jnp.clip(alpha, 0.0, 1.0)) * (size - 1)
     xm = safe_sqrt(jnp.clip(mu, 0.0, 1.0)) * (size - 1)
     ia = jnp.clip(jnp.floor(xa), 0, size - 2).astype(jnp.int32)
