@@ -230,6 +230,19 @@ def test_stages_run_and_respond_to_their_params():
     assert np.all(np.asarray(off.confidence) == 0)
 
 
+@pytest.mark.slow  # two more compilations of the frame (20 s)
+def test_post_passes_depth_of_field_and_mlaa():
+    inputs = _crease_inputs()
+    base = np.asarray(compose(inputs, F.FrameParams()).image)
+    pinhole = F.FrameParams(dof_aperture_radius=0.0)
+    lens = compose(inputs, pinhole, config=F.FrameConfig(dof=True)).image
+    np.testing.assert_allclose(np.asarray(lens), base, rtol=1e-5, atol=1e-6)
+    wide = F.FrameParams(dof_aperture_radius=0.05, dof_focus_distance=1.0)
+    post = F.FrameConfig(dof=True, aa="mlaa")
+    blurred = np.asarray(compose(inputs, wide, config=post).image)
+    assert np.all(np.isfinite(blurred)) and np.abs(blurred - base).max() > 1e-2
+
+
 def test_bad_arguments_are_named():
     inputs = _crease_inputs()
     with pytest.raises(TypeError, match="params"):

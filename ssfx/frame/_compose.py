@@ -21,8 +21,9 @@ frame is
   environment (under the pixel's own ambient visibility) where the screen
   has no answer.
 
-Sky pixels show `L_env` (times `environment_scale`). An optional MLAA pass
-antialiases the result (`FrameConfig(aa="mlaa")`).
+Sky pixels show `L_env` (times `environment_scale`). Optional post passes:
+depth of field (`FrameConfig(dof=True)`, `ssfx.dof`) and MLAA
+(`FrameConfig(aa="mlaa")`).
 
 **What it leaves out** (and so what its error against a path tracer holds
 besides the stages' own errors): interreflected light (indirect diffuse
@@ -58,6 +59,7 @@ from .._safe import safe_sqrt
 from .._screen import dot, unit
 from ..aa import MLAAConfig, MLAAParams, mlaa
 from ..ao import GTAOConfig, GTAOParams, gtao
+from ..dof import DoFParams, dof
 from ..shade import (
     Lights,
     Materials,
@@ -241,6 +243,8 @@ class FrameParams(Params):
       and `.final_power` (dimensionless).
     - `ssr_thickness`, `ssr_max_distance`: `SSRParams.thickness` and
       `.max_distance` (world units).
+    - `dof_aperture_radius`, `dof_focus_distance`: `DoFParams.aperture_radius`
+      and `.focus_distance` (world units), used with `FrameConfig(dof=True)`.
     """
 
     light_scale: Float[Array, ""] = param_like(ShadeTaskParams, "light_scale")
@@ -253,6 +257,8 @@ class FrameParams(Params):
     ao_final_power: Float[Array, ""] = param_like(GTAOParams, "final_power")
     ssr_thickness: Float[Array, ""] = param_like(SSRParams, "thickness")
     ssr_max_distance: Float[Array, ""] = param_like(SSRParams, "max_distance")
+    dof_aperture_radius: Float[Array, ""] = param_like(DoFParams, "aperture_radius")
+    dof_focus_distance: Float[Array, ""] = param_like(DoFParams, "focus_distance")
 
 
 class FrameConfig(eqx.Module):
@@ -264,8 +270,11 @@ class FrameConfig(eqx.Module):
       or `"none"`.
     - `ao`: `"gtao"` or `"none"` (ambient visibility 1).
     - `reflections`: `"ssr"` or `"none"` (the environment fallback only).
-    - `aa`: `"none"` or `"mlaa"` (an MLAA pass over the result, edges from
-      the G-buffer and the colour).
+    - `dof`: apply `ssfx.dof` (the thin lens of `dof_aperture_radius` and
+      `dof_focus_distance`, `DoFConfig()`'s gather) to the composed image.
+    - `aa`: `"none"` or `"mlaa"` (an MLAA pass over the result, after DoF;
+      edges from the G-buffer and the colour). Temporal antialiasing needs a
+      sequence: `ssfx.aa.taa_sequence` of the composed frames.
     - `pcf_max_radius`: `ShadowConfig.max_radius` (texels).
     - `gtao_slices`, `gtao_steps`: `GTAOConfig.slices`, `.steps`.
     - `ssr_steps`, `ssr_rays`: `SSRConfig.steps`, `.rays`.
@@ -274,6 +283,7 @@ class FrameConfig(eqx.Module):
     shadows: str = eqx.field(static=True, default="maps")
     ao: str = eqx.field(static=True, default="gtao")
     reflections: str = eqx.field(static=True, default="ssr")
+    dof: bool = eqx.field(static=True, default=False)
     aa: str = eqx.field(static=True, default="none")
     pcf_max_radius: int = eqx.field(static=True, default=1)
     gtao_slices: int = eqx.field(static=True, default=3)
@@ -286,6 +296,8 @@ class FrameConfig(eqx.Module):
         check_choice("ao", self.ao, ("gtao", "none"))
         check_choice("reflections", self.reflections, ("ssr", "none"))
         check_choice("aa", self.aa, ("none", "mlaa"))
+        if not isinstance(self.dof, bool):
+            raise ValueError(f"`dof` must be a bool, got {self.dof!r}")
         check_int("pcf_max_radius", self.pcf_max_radius, minimum=0)
         self.gtao, self.ssr  # noqa: B018 (their own checks)
 
@@ -345,7 +357,7 @@ class StageTruth(NamedTuple):
 class FrameResult(NamedTuple):
     """What `compose` returns (every image `(h, w, 3)`, linear radiance).
 
-    - `image`: the composed frame (after MLAA when configured).
+    - `image`: the composed frame (after DoF and MLAA when configured).
     - `lit`: direct + ambient light (the colour buffer SSR reads).
     - `reflected`: `L_r`, the lobe-normalised reflected radiance used.
     - `ambient_visibility`: `(h, w)` the ambient visibility used.
@@ -488,6 +500,12 @@ def compose(
     sky = gb.sky_for(cam)[..., None]
     image = lit + inputs.reflection_weight.astype(dtype) * reflected
     image = jnp.where(sky, environment, image)
+    if config.dof:
+        lens = DoFParams(
+            aperture_radius=params.dof_aperture_radius,
+            focus_distance=params.dof_focus_distance,
+        )
+        image = dof(gb, cam, image, lens)
     if config.aa == "mlaa":
         image = mlaa(gb, cam, image, MLAAParams(), config=MLAAConfig())
     return FrameResult(image, lit, reflected, av, confidence)
