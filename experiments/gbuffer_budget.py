@@ -4,7 +4,7 @@
     .venv/bin/python -m experiments.gbuffer_budget --measure-octahedral
 
 Each effect of the task table (SSAO, HBAO, GTAO, SAO at AO radius 0.5; SSR;
-DoF; MLAA) runs at its default parameters and its task's Config on committed
+DoF; MLAA; deferred shading; the composed frame) runs at its default parameters and its task's Config on committed
 frames (`tests/references/...`), once on the float32 G-buffer and once per
 *variant*: the same G-buffer with one channel passed through an
 `ssfx.encoding` round trip (encode, decode; jitted), or the whole G-buffer
@@ -69,6 +69,8 @@ CASES = (
     ("ssr", "ssr_wall"),
     ("dof", "dof_depth_range"),
     ("mlaa", "aa_thin"),
+    ("shade", "lights"),
+    ("composite", "lit/clutter-00001-lit"),
     # smooth shading normals up to 17 degrees off the geometric ones: what
     # reusing the shading normal as the geometric normal costs
     ("ssao", "families/terrain"),
@@ -157,11 +159,16 @@ def _quantize_jit():
 def _with_gbuffer(inputs, gbuffer):
     if isinstance(inputs, dict):
         return {**inputs, "gbuffer": gbuffer}
+    if hasattr(inputs, "gbuffer"):  # the shade and composite inputs (modules)
+        import equinox as eqx
+
+        return eqx.tree_at(lambda x: x.gbuffer, inputs, gbuffer)
     return (gbuffer, *inputs[1:])  # AO: (gbuffer, camera, radius)
 
 
 def run_case(task_name: str, folder: str, rows) -> dict:
     """Errors of every variant for one effect on one frame."""
+    import equinox as eqx
     import jax
 
     from ssfx import tasks
@@ -171,11 +178,14 @@ def run_case(task_name: str, folder: str, rows) -> dict:
     frame = read_frame(REFS / folder / "frame_0000")
     options = {"radius": AO_RADIUS} if "radius" in task.options else {}
     inputs = task.inputs(frame, **options)
-    gbuffer = inputs["gbuffer"] if isinstance(inputs, dict) else inputs[0]
+    if isinstance(inputs, dict):
+        gbuffer = inputs["gbuffer"]
+    else:  # the shade and composite inputs are modules, AO's a tuple
+        gbuffer = getattr(inputs, "gbuffer", None) or inputs[0]
     camera = frame.camera
     params = task.params()
     key = jax.random.key(0)
-    effect = jax.jit(lambda x, k: task.run(params, x, task.config, k)[0])
+    effect = eqx.filter_jit(lambda x, k: task.run(params, x, task.config, k)[0])
     t0 = time.perf_counter()
     base = np.asarray(effect(inputs, key), np.float64)
     compile_s = time.perf_counter() - t0
