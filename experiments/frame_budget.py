@@ -231,8 +231,10 @@ def stage_fits(folder: Path, steps: int) -> FrameParams:
     r = fit(_gtao_of, FrameParams(), [sample], fields=fields, max_steps=steps)
     values.update({f: float(getattr(r.params, f)) for f in fields})
     ssr = tasks.get_task("ssr")
-    r = fit(ssr, train=ssr.samples(frame), fields=("thickness",), max_steps=steps)
-    values["ssr_thickness"] = float(r.params.thickness)
+    samples = ssr.samples(frame)
+    if float(jnp.sum(samples[""].weight)) > 0:  # a frame with reflective pixels
+        r = fit(ssr, train=samples, fields=("thickness",), max_steps=steps)
+        values["ssr_thickness"] = float(r.params.thickness)
     return FrameParams.from_dict(values)
 
 
@@ -252,6 +254,28 @@ def fits(folder: Path, steps: int) -> dict:
         "end to end": r.params.to_dict(),
     }
     return out
+
+
+def cross(results: list[dict], out: Path) -> dict:
+    """Each scene's fitted params (end to end, stage by stage) applied to
+    every scene of `results` (which hold `fits`): the MSE against each
+    beauty, with the defaults' beside it. Off the diagonal the params are
+    held out."""
+    table = {}
+    for r in results:
+        folder = frames.frame_dir(out, r["scene"], 0)
+        frame = frames.read_frame(folder)
+        inputs = frame_inputs(frame)
+        beauty = frame.image("beauty")[..., :3]
+        row = {"defaults": _mse(_compose(inputs, FrameParams()).image, beauty)}
+        for q in results:
+            for kind, values in q["fits"]["params"].items():
+                params = FrameParams.from_dict(values)
+                row[f"{kind}: {q['scene']}"] = _mse(
+                    _compose(inputs, params).image, beauty
+                )
+        table[r["scene"]] = row
+    return table
 
 
 def _table(results: list[dict]) -> str:
@@ -280,7 +304,21 @@ def main(argv=None) -> dict:
     parser.add_argument("--passes", type=int, default=4)
     parser.add_argument("--fit", action="store_true", help="also compare fits")
     parser.add_argument("--steps", type=int, default=8, help="fit steps")
+    parser.add_argument(
+        "--cross",
+        type=Path,
+        help="a frame_budget.json with fits: apply each scene's fitted params to "
+        "every scene of it (held out off the diagonal), write cross.json, exit",
+    )
     args = parser.parse_args(argv)
+    if args.cross:
+        table = cross(json.loads(args.cross.read_text()), args.out)
+        for scene, row in table.items():
+            print(scene, {k: f"{v:.4g}" for k, v in row.items()})
+        path = args.out / "cross.json"
+        path.with_suffix(".json.tmp").write_text(json.dumps(table, indent=2))
+        path.with_suffix(".json.tmp").replace(path)
+        return {"cross": table}
     scenes = [s for s in args.scenes.split(",") if s]
     if args.render:
         render(args.out, scenes, res=args.res, spp=args.spp, passes=args.passes)
