@@ -33,26 +33,32 @@ def _one(cos):
 
 def test_specular_albedo_limits_and_channels():
     mu = jnp.array([1.0, 0.7, 0.3, 0.05, 0.0, -0.4])
+    eta, k = jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.1])
+
+    @jax.jit  # one program: op by op the 576-node rule dispatches slowly
+    def values():
+        mirror = S.specular_albedo(mu, 0.0, _one)
+        at_normal = S.specular_albedo(1.0, jnp.array([0.1, 0.3, 0.6, 1.0]), _one)
+        both = S.specular_albedo(
+            mu, 0.3, lambda c: S.fresnel_conductor(c[..., None], eta, k)
+        )
+        each = jnp.stack(
+            [S.specular_albedo(mu, 0.3, lambda c, i=i: S.fresnel_conductor(
+                c, eta[i], k[i])) for i in range(3)], -1
+        )  # fmt: skip
+        g = jax.vmap(jax.grad(lambda a: jnp.sum(S.specular_albedo(mu, a, _one))))
+        return mirror, at_normal, both, each, g(jnp.array([0.0, 0.4]))
+
+    mirror, at_normal, both, each, grads = (np.asarray(v) for v in values())
     # A mirror reflects everything of a unit Fresnel, a rougher lobe less
     # (masking), and nothing comes from below the surface.
-    mirror = np.asarray(S.specular_albedo(mu, 0.0, _one))
     np.testing.assert_allclose(mirror[:4], 1.0, atol=1e-5)
     assert mirror[4] == 0 and mirror[5] == 0
-    at_normal = [float(S.specular_albedo(1.0, a, _one)) for a in (0.1, 0.3, 0.6, 1.0)]
     assert np.all(np.diff(at_normal) < 0) and 0.25 < at_normal[-1] < 0.35
     # A channel axis is the per-channel results stacked.
-    eta, k = jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.1])
-    both = S.specular_albedo(
-        mu, 0.3, lambda c: S.fresnel_conductor(c[..., None], eta, k)
-    )
-    for i in range(3):
-        one = S.specular_albedo(
-            mu, 0.3, lambda c, i=i: S.fresnel_conductor(c, eta[i], k[i])
-        )
-        np.testing.assert_allclose(both[..., i], one, rtol=1e-6)
+    np.testing.assert_allclose(both, each, rtol=1e-5)  # float32, fused
     # Finite gradients, also at the mirror and at grazing views.
-    g = jax.grad(lambda a: jnp.sum(S.specular_albedo(mu, a, _one)))
-    assert np.isfinite(float(g(0.0))) and np.isfinite(float(g(0.4)))
+    assert np.all(np.isfinite(grads))
 
 
 @pytest.mark.mitsuba
