@@ -5,7 +5,8 @@
 
 Each effect of the task table (SSAO, HBAO, GTAO, SAO at AO radius 0.5; SSR;
 DoF; MLAA; deferred shading; the composed frame) runs at its default
-parameters and its task's Config on committed frames (`tests/references/...`), once on the float32 G-buffer and once per
+parameters and its task's Config on committed frames
+(`tests/references/...`), once on the float32 G-buffer and once per
 *variant*: the same G-buffer with one channel passed through an
 `ssfx.encoding` round trip (encode, decode; jitted), or the whole G-buffer
 through `pack_gbuffer`/`unpack_gbuffer`. The error of a variant is the RMSE of
