@@ -61,12 +61,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ssfx import frames, tasks
-from ssfx.ao import GTAOParams, gtao
 from ssfx.fit import Sample, fit
 from ssfx.frame import (
-    FrameConfig,
     FrameParams,
     StageTruth,
+    ambient_visibility,
     compose,
     direct_light,
     frame_inputs,
@@ -201,14 +200,8 @@ def budget(folder: Path, params: FrameParams | None = None) -> dict:
 
 
 def _gtao_of(params: FrameParams, inputs, key):
-    """The composed frame's GTAO stage alone (`compose`'s call and key)."""
-    key_ao, _ = jax.random.split(key)
-    ao = GTAOParams(
-        radius_multiplier=params.ao_radius_multiplier,
-        final_power=params.ao_final_power,
-    )
-    return gtao(inputs.gbuffer, inputs.camera, ao, radius=params.ao_radius,
-                config=FrameConfig().gtao, key=key_ao)  # fmt: skip
+    """The composed frame's GTAO stage alone (`compose`'s key half)."""
+    return ambient_visibility(inputs, params, key=jax.random.split(key)[0])
 
 
 def stage_fits(folder: Path, steps: int) -> FrameParams:

@@ -56,6 +56,30 @@ def crease_scene(width=47, height=35, *, eye=(1.8, 1.5, -3.2)):
     return cam, gb, position, floor
 
 
+def crease_materials(width=40, height=30, dtype=jnp.float32):
+    """The crease scene with three materials: floor diffuse, wall conductor,
+    left columns plastic."""
+    cam, gb, _, floor = crease_scene(width, height)
+    covered = np.isfinite(np.asarray(gb.view_z))
+    mid = np.where(floor, 1, 2)
+    mid[:, : width // 3] = 3
+    mid = np.where(covered, mid, 0)
+    rough = np.select([mid == 2, mid == 3], [0.3, 0.2], 1.0).astype(np.float32)
+    albedo = np.where(mid[..., None] == 2, 0.0, np.asarray(gb.albedo))
+    gb = eqx.tree_at(
+        lambda g: (g.roughness, g.material_id, g.albedo),
+        gb,
+        (
+            jnp.asarray(rough),
+            jnp.asarray(mid, jnp.int32),
+            jnp.asarray(albedo, jnp.float32),
+        ),
+    )
+    if dtype == jnp.float64:
+        cam, gb = to_float64((cam, gb))
+    return cam, gb
+
+
 def crease_reference_av(distance: float, radius: float, n: int = 300) -> float:
     """AV of a floor point `distance` from the wall, constant falloff, in NumPy.
 

@@ -14,7 +14,7 @@ import pytest
 
 from ssfx import frame as F, frames, shade as S
 
-from ._ao_scenes import crease_scene, to_float64
+from ._ao_scenes import crease_materials
 from .helpers import check_directional_derivative
 
 REFERENCES = Path(__file__).parent / "references"
@@ -119,20 +119,7 @@ def test_reflectance_from_records():
 def _crease_inputs(dtype=jnp.float32, width=24, height=18):
     """The crease: floor diffuse (id 1), wall rough copper (id 2), left third
     rough plastic (id 3); a point light, a sun and a constant environment."""
-    cam, gb, _, floor = crease_scene(width, height)
-    covered = np.isfinite(np.asarray(gb.view_z))
-    mid = np.where(floor, 1, 2)
-    mid[:, : width // 3] = 3
-    mid = np.where(covered, mid, 0)
-    rough = np.select([mid == 2, mid == 3], [0.3, 0.2], 1.0).astype(np.float32)
-    albedo = np.where(mid[..., None] == 2, 0.0, np.asarray(gb.albedo))
-    gb = eqx.tree_at(
-        lambda g: (g.roughness, g.material_id, g.albedo),
-        gb,
-        (jnp.asarray(rough), jnp.asarray(mid, jnp.int32), jnp.asarray(albedo)),
-    )
-    if dtype == jnp.float64:
-        cam, gb = to_float64((cam, gb))
+    cam, gb = crease_materials(width, height, dtype)
     cu = {"eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14],
           "specular_reflectance": [1.0, 1.0, 1.0]}  # fmt: skip
     records = [

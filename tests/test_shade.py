@@ -13,7 +13,7 @@ import pytest
 import ssfx
 from ssfx import shade as S
 
-from ._ao_scenes import crease_scene, facing_plane, to_float64
+from ._ao_scenes import crease_materials as _crease, facing_plane, to_float64
 from .helpers import check_directional_derivative, raises_named
 
 #: Compiled once per configuration: the tests' many calls would otherwise
@@ -30,30 +30,6 @@ def _materials(dtype=jnp.float32):
     return S.Materials.create(
         [{"model": "none"}, {"model": "diffuse"}, CU, PLASTIC], dtype=dtype
     )
-
-
-def _crease(width=40, height=30, dtype=jnp.float32):
-    """The crease scene with three materials: floor diffuse, wall conductor,
-    left columns plastic."""
-    cam, gb, _, floor = crease_scene(width, height)
-    covered = np.isfinite(np.asarray(gb.view_z))
-    mid = np.where(floor, 1, 2)
-    mid[:, : width // 3] = 3
-    mid = np.where(covered, mid, 0)
-    rough = np.select([mid == 2, mid == 3], [0.3, 0.2], 1.0).astype(np.float32)
-    albedo = np.where(mid[..., None] == 2, 0.0, np.asarray(gb.albedo))
-    gb = eqx.tree_at(
-        lambda g: (g.roughness, g.material_id, g.albedo),
-        gb,
-        (
-            jnp.asarray(rough),
-            jnp.asarray(mid, jnp.int32),
-            jnp.asarray(albedo, jnp.float32),
-        ),
-    )
-    if dtype == jnp.float64:
-        cam, gb = to_float64((cam, gb))
-    return cam, gb
 
 
 def _lights(n=24, threshold=None, seed=0, dtype=jnp.float32):

@@ -68,6 +68,7 @@ from ..shade import (
     ShadowParams,
     fresnel_conductor,
     fresnel_dielectric,
+    scaled_lights,
     shade,
     shadow_terms,
     specular_albedo,
@@ -384,16 +385,7 @@ def direct_light(
     (`{light number: (h, w)}`) is given or `config.shadows == "none"`. No
     environment term."""
     gb, cam = inputs.gbuffer, inputs.camera
-    base = inputs.lights
-    lights = eqx.tree_at(
-        lambda lt: (lt.intensity, lt.sun_irradiance, lt.environment),
-        base,
-        (
-            base.intensity * params.light_scale,
-            base.sun_irradiance * params.light_scale,
-            jnp.zeros_like(base.environment),
-        ),
-    )
+    lights = scaled_lights(inputs.lights, params.light_scale)
     if visibility is not None:
         visibility = dict(visibility)
     elif config.shadows == "maps":

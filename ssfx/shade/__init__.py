@@ -52,5 +52,6 @@ from ._task import (
     ShadeInputs as ShadeInputs,
     ShadeTaskConfig as ShadeTaskConfig,
     ShadeTaskParams as ShadeTaskParams,
+    scaled_lights as scaled_lights,
     shade_inputs as shade_inputs,
 )

@@ -252,7 +252,10 @@ def shade_samples(frame: Frame) -> dict[str, Sample]:
     return {"": Sample(inputs, jnp.asarray(target[..., :3], jnp.float32), weight)}
 
 
-def _scaled(lights: Lights, scale, threshold: float | None) -> Lights:
+def scaled_lights(lights: Lights, scale, threshold: float | None = None) -> Lights:
+    """The delta lights of `lights` with every intensity and irradiance times
+    `scale`, and no environment term; with `threshold` (W/m^2) each local
+    light's radius is `bounded_radius` of its scaled intensity."""
     intensity = lights.intensity * scale
     radius = lights.radius
     if threshold is not None:  # bounded_radius of the scaled intensity
@@ -276,7 +279,7 @@ def shade_run(params: ShadeTaskParams, inputs: ShadeInputs, config, key):
     """`(image, {"visible_<k>": shadow term})` of `shade` on the inputs."""
     params = params.checked()
     gbuffer = inputs.gbuffer
-    lights = _scaled(inputs.lights, params.light_scale, config.light_threshold)
+    lights = scaled_lights(inputs.lights, params.light_scale, config.light_threshold)
     visibility = {}
     if config.shadows == "maps":
         sp = ShadowParams(
